@@ -1,0 +1,135 @@
+"""wall-studio: the command line of Wall Studio.
+
+Each subcommand imports what it needs lazily, so `wall-studio tasks` starts in well under a second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+
+def _env_defaults() -> None:
+    # Offscreen rendering and no hub access: this studio never downloads at run time.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+
+
+def cmd_tasks(args: argparse.Namespace) -> int:
+    import sim
+
+    rows = []
+    for name in sim.task_names():
+        task = sim.get_task(name)
+        rows.append(
+            {
+                "name": name,
+                "title": task.title,
+                "description": task.description,
+                "robots": list(task.robots),
+                "rubric": [{"key": s.key, "points": s.points, "description": s.description} for s in task.steps],
+            }
+        )
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for row in rows:
+        print(f"{row['name']:<22} {row['title']}  [{', '.join(row['robots'])}]")
+        print(f"{'':<22} {row['description']}")
+        for step in row["rubric"]:
+            print(f"{'':<24}{step['points']:>5g}  {step['description']}")
+    return 0
+
+
+def cmd_demos(args: argparse.Namespace) -> int:
+    from collection import record_demos
+
+    summary = record_demos(
+        task=args.task,
+        robot=args.robot,
+        episodes=args.episodes,
+        root=Path(args.root),
+        seed=args.seed,
+        fps=args.fps,
+        image_size=(args.image_size, args.image_size),
+        dataset=args.dataset,
+        progress=True,
+    )
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_model_info(args: argparse.Namespace) -> int:
+    import policy
+
+    counts = policy.param_counts(policy.WallOSSConfig.preset(args.preset))
+    if args.json:
+        print(json.dumps({"preset": args.preset, **counts}, indent=2))
+        return 0
+    print(f"preset {args.preset}")
+    for key, value in counts.items():
+        print(f"  {key:<16} {value:>15,}")
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from app.server import serve
+
+    serve(host=args.host, port=args.port, data_dir=Path(args.data))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="wall-studio", description="Wall Studio: teleoperate, record, train, roll out.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("tasks", help="list tasks, their robots and rubric steps")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(func=cmd_tasks)
+
+    p = sub.add_parser("demos", help="record scripted-expert demonstrations to a LeRobot dataset")
+    p.add_argument("--task", required=True)
+    p.add_argument("--robot", default="aloha")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--root", required=True, help="data folder holding the datasets")
+    p.add_argument("--dataset", default=None, help="dataset name (default: <robot>_<task>)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--fps", type=int, default=30)
+    p.add_argument("--image-size", type=int, default=224)
+    p.set_defaults(func=cmd_demos)
+
+    p = sub.add_parser("model-info", help="parameter counts of a model preset (meta device, no memory)")
+    p.add_argument("--preset", default="wall-oss-0.5")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_model_info)
+
+    p = sub.add_parser("serve", help="start the browser studio")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--data", default="wall_data", help="data folder (created if absent)")
+    p.set_defaults(func=cmd_serve)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    _env_defaults()
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:  # noqa: BLE001 - one clear line for the user's mistakes
+        from app.errors import user_errors
+
+        if isinstance(exc, user_errors()):
+            print(f"wall-studio {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -14,16 +14,14 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from sim.errors import SimError
+
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco
 
     from sim.view import SimView
 
 MAX_SCORE = 10.0
-
-
-class SimError(Exception):
-    """Root exception of the ``sim`` package."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,106 @@
+"""Everything one browser sees: its own mirror of the live scene, gizmos and panels.
+
+Each browser gets its own scene mirror (rather than one shared scene) so that reviewing an episode
+can hide the live robot in that browser only.
+"""
+
+from __future__ import annotations
+
+from app.panels.annotate import AnnotatePanel
+from app.panels.cameras import CameraPanel
+from app.panels.common import PanelContext
+from app.panels.control import ControlPanel
+from app.panels.datasets import DatasetsPanel
+from app.panels.recording import RecordingPanel
+from app.panels.review import ReviewPanel
+from app.panels.rubric import RubricPanel
+from app.panels.teleop import TeleopPanel
+from app.scene_mirror import SceneMirror
+
+PANEL_EVERY = 4  # panels refresh every 4th scene tick (~7 Hz at 30 Hz)
+
+
+class ClientView:
+    def __init__(self, client, studio) -> None:
+        self.client = client
+        self.studio = studio
+        self.ctx = PanelContext(client, studio)
+        self.mirror: SceneMirror | None = None
+        self._scene_key = None
+        self._ticks = 0
+        self.scene_updates = 0
+        self.live_visible = True
+        client.camera.position = (-0.55, -0.35, 1.55)
+        client.camera.look_at = (0.45, 0.0, 0.8)
+        gui = client.gui
+        gui.add_markdown("## Wall Studio")
+        self.control = ControlPanel(self.ctx)
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Teleop", icon="robot"):
+            with gui.add_folder("Cameras"):
+                self.cameras = CameraPanel(self.ctx)
+            with gui.add_folder("Recording"):
+                self.recording = RecordingPanel(self.ctx)
+            with gui.add_folder("Rubric"):
+                self.rubric = RubricPanel(self.ctx)
+            with gui.add_folder("Scene & arms"):
+                self.teleop = TeleopPanel(self.ctx)
+        with tabs.add_tab("Data", icon="database"):
+            with gui.add_folder("Datasets"):
+                self.datasets = DatasetsPanel(self.ctx, on_select=self._open_episode)
+            with gui.add_folder("Review"):
+                self.review = ReviewPanel(self.ctx, on_live=self.set_live_visible, on_frame=self._frame_changed)
+            with gui.add_folder("Annotate"):
+                self.annotate = AnnotatePanel(self.ctx, on_changed=self._annotation_changed, on_deleted=self._deleted)
+        self._panels = (self.control, self.recording, self.rubric, self.teleop)
+
+    # -- coordination ------------------------------------------------------------------------------
+
+    def _open_episode(self, dataset: str, episode: int) -> None:
+        self.review.load(dataset, episode)
+        try:
+            self.annotate.open(dataset, episode)
+        except Exception as e:  # noqa: BLE001 - an unannotated episode can still be reviewed
+            self.annotate.close()
+            self.ctx.notify("No annotation", str(e), color="yellow")
+
+    def _frame_changed(self, frame: int) -> None:
+        self.annotate.current_frame = frame
+
+    def _annotation_changed(self) -> None:
+        self.review.refresh_annotation()
+        self.datasets.rescan()
+
+    def _deleted(self) -> None:
+        self.review.unload()
+        self.datasets.rescan()
+
+    def set_live_visible(self, visible: bool) -> None:
+        self.live_visible = visible
+        if self.mirror is not None:
+            self.mirror.visible = visible
+        mine = self.studio.lock.holder == self.ctx.client_id
+        for g in self.teleop.gizmos.values():
+            g.visible = visible and mine
+
+    # -- per scene tick (the server's update thread) -------------------------------------------------
+
+    def tick(self, snap) -> None:
+        if snap is None:
+            return
+        if snap.scene_key != self._scene_key or self.mirror is None:
+            if self.mirror is not None:
+                self.mirror.remove()
+            self.mirror = SceneMirror(self.client.scene, snap.model, snap.xpos, snap.xquat, root="/sim",
+                                      atomic=self.client.atomic)
+            self.mirror.visible = self.live_visible
+            self._scene_key = snap.scene_key
+        elif self.live_visible:
+            self.mirror.update(snap.xpos, snap.xquat)
+        self.scene_updates += 1
+        self.cameras.refresh(snap)
+        self.review.refresh(snap)
+        self._ticks += 1
+        if self._ticks % PANEL_EVERY == 0:
+            for p in self._panels:
+                p.refresh(snap)

@@ -1,0 +1,89 @@
+"""Dataset browser: datasets under the data dir (broken ones with their reason), episodes and stats."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from app.panels.common import PanelContext
+
+NONE = "(none)"
+
+
+def datasets_markdown(summaries) -> str:
+    if not summaries:
+        return "_No datasets yet: record an episode._"
+    rows = ["| dataset | robot | episodes | frames | success | status |", "|---|---|---|---|---|---|"]
+    for d in summaries:
+        if d.broken:
+            rows.append(f"| `{d.name}` | | | | | **broken**: {d.reason[:160]} |")
+        else:
+            rows.append(
+                f"| `{d.name}` | {d.robot} | {d.total_episodes} | {d.total_frames} | {100 * d.success_rate:.0f}% | ok |"
+            )
+    return "\n".join(rows)
+
+
+def episodes_markdown(summary) -> str:
+    if summary is None or summary.broken:
+        return ""
+    rows = ["| ep | frames | progress | success | source | instruction | tags |", "|---|---|---|---|---|---|---|"]
+    for e in summary.episodes:
+        rows.append(
+            f"| {e.index} | {e.length} | {e.progress:.0f}% | {'yes' if e.success else 'no'} | {e.source} | "
+            f"{e.instruction[:60]} | {', '.join(e.tags)} |"
+        )
+    stats = ""
+    if summary.episodes:
+        n = len(summary.episodes)
+        stats = (
+            f"\n\n**Stats:** {n} episodes, {summary.total_frames} frames "
+            f"({summary.total_frames / max(summary.fps, 1):.1f} s at {summary.fps} fps), "
+            f"mean progress {summary.mean_progress:.0f}%, success {100 * summary.success_rate:.0f}%, "
+            f"cameras {', '.join(summary.cameras)}"
+        )
+    return "\n".join(rows) + stats
+
+
+class DatasetsPanel:
+    """Lists datasets; ``on_select(dataset, episode)`` tells review and annotation what to open."""
+
+    def __init__(self, ctx: PanelContext, on_select: Callable[[str | None, int | None], None]) -> None:
+        self.ctx = ctx
+        self.on_select = on_select
+        gui = ctx.client.gui
+        self.refresh_btn = gui.add_button("Refresh list", icon="refresh")
+        self.table = gui.add_markdown("")
+        self.dataset = gui.add_dropdown("Dataset", (NONE,), initial_value=NONE)
+        self.episodes = gui.add_markdown("")
+        self.episode = gui.add_number("Episode", initial_value=0, min=0, step=1)
+        self.open = gui.add_button("Open episode", icon="player-play")
+        self.refresh_btn.on_click(ctx.guard(lambda _: self.rescan()))
+        self.dataset.on_update(ctx.user_guard(lambda _: self._show_dataset()))
+        self.open.on_click(ctx.guard(lambda _: self._open()))
+        self.summaries = []
+        self.rescan()
+
+    def rescan(self) -> None:
+        self.summaries = self.ctx.studio.datasets()
+        self.table.content = datasets_markdown(self.summaries)
+        names = [d.name for d in self.summaries if not d.broken] or [NONE]
+        current = self.dataset.value
+        self.dataset.options = tuple(names)
+        self.dataset.value = current if current in names else names[0]
+        self._show_dataset()
+
+    def selected(self):
+        for d in self.summaries:
+            if d.name == self.dataset.value:
+                return d
+        return None
+
+    def _show_dataset(self) -> None:
+        self.episodes.content = episodes_markdown(self.selected())
+
+    def _open(self) -> None:
+        d = self.selected()
+        if d is None:
+            self.ctx.notify("Nothing to open", "pick a dataset first (record one, or press Refresh list)", color="yellow")
+            return
+        self.on_select(d.name, int(self.episode.value))

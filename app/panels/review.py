@@ -1,0 +1,179 @@
+"""Episode review: frame slider and play, camera frames, the robot in 3D at that frame, curves, rubric.
+
+While an episode is open the browser's live robot is hidden and a review copy of the scene shows the
+recorded physics state at the slider's frame (set into a review env, then mirrored).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from app.panels.common import PanelContext
+from app.scene_mirror import SceneMirror
+
+CURVE_GROUPS = {  # label -> action dims to plot
+    "left arm dx,dy,dz,grip": (0, 1, 2, 9),
+    "right arm dx,dy,dz,grip": (10, 11, 12, 19),
+    "base vx,vy,wz, lift": (20, 21, 22, 23),
+}
+_COLORS = ("#e03131", "#2f9e44", "#1971c2", "#f08c00")
+
+
+class ReviewPanel:
+    def __init__(self, ctx: PanelContext, on_live: callable, on_frame: callable) -> None:
+        self.ctx = ctx
+        self.on_live = on_live  # show/hide the live mirror
+        self.on_frame = on_frame  # the annotator follows the slider
+        gui = ctx.client.gui
+        self.title = gui.add_markdown("_Open an episode in the dataset browser._")
+        self.frame = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True)
+        self.play = gui.add_checkbox("Play", initial_value=False, disabled=True)
+        self.close = gui.add_button("Back to live", icon="arrow-back", visible=False)
+        self.images: dict = {}
+        self.image_folder = gui.add_folder("Recorded cameras")
+        self.curve_group = gui.add_dropdown("Curves", tuple(CURVE_GROUPS), initial_value=tuple(CURVE_GROUPS)[0])
+        self.curves = None
+        self.state_curves = None
+        self.rubric = gui.add_markdown("")
+        self.frame.on_update(ctx.guard(lambda _: self._show_frame()))
+        self.close.on_click(ctx.guard(lambda _: self.unload()))
+        self.curve_group.on_update(ctx.guard(lambda _: self._plot()))
+        self.review = None
+        self.scene = None
+        self.mirror: SceneMirror | None = None
+        self._last_play = 0.0
+
+    # -- loading ---------------------------------------------------------------------------------
+
+    def load(self, dataset: str, episode: int) -> None:
+        from app.review import ReviewScene
+
+        ctx = self.ctx
+        note = ctx.client.add_notification("Loading", f"{dataset} episode {episode}…", loading=True, with_close_button=False)
+        try:
+            review = ctx.studio.review(dataset, episode)
+        finally:
+            note.remove()
+        self.unload()
+        self.review = review
+        ann = review.annotation
+        self.title.content = (
+            f"**{dataset}** episode {episode}: {review.num_frames} frames at {review.fps} fps"
+            + (f"  \n_{ann.instruction}_" if ann else "  \n_(not annotated)_")
+        )
+        self.frame.max = max(review.num_frames - 1, 1)
+        self.frame.value = 0
+        self.frame.disabled = self.play.disabled = False
+        self.close.visible = True
+        with self.image_folder:
+            blank = np.zeros((8, 8, 3), dtype=np.uint8)
+            self.images = {c: ctx.client.gui.add_image(blank, label=c, format="jpeg") for c in review.cameras}
+        if ann is not None:
+            self.scene = ReviewScene(ann.robot, ann.task, ann.seed or 0, review.fps)
+            xpos, xquat = self.scene.show(review.physics_at(0))
+            self.mirror = SceneMirror(ctx.client.scene, self.scene.env.model, xpos, xquat, root="/review",
+                                      atomic=ctx.client.atomic)
+            self.on_live(False)
+        self._plot()
+        self._rubric()
+        self._show_frame()
+
+    def unload(self) -> None:
+        for h in self.images.values():
+            h.remove()
+        self.images = {}
+        for plot in (self.curves, self.state_curves):
+            if plot is not None:
+                plot.remove()
+        self.curves = self.state_curves = None
+        if self.mirror is not None:
+            self.mirror.remove()
+            self.mirror = None
+        self.scene = None
+        self.review = None
+        self.play.value = False
+        self.frame.disabled = self.play.disabled = True
+        self.close.visible = False
+        self.title.content = "_Open an episode in the dataset browser._"
+        self.rubric.content = ""
+        self.on_live(True)
+
+    # -- drawing ---------------------------------------------------------------------------------
+
+    def _plot(self) -> None:
+        from viser import uplot
+
+        r = self.review
+        if r is None:
+            return
+        for plot in (self.curves, self.state_curves):
+            if plot is not None:
+                plot.remove()
+        t = np.arange(r.num_frames, dtype=float)
+        dims = CURVE_GROUPS[self.curve_group.value]
+        gui = self.ctx.client.gui
+        self.curves = gui.add_uplot(
+            (t, *(r.action[:, d].astype(float) for d in dims)),
+            (uplot.Series(label="frame"), *(uplot.Series(label=r.action_names[d], stroke=c, width=1.5)
+                                            for d, c in zip(dims, _COLORS))),
+            title="action", aspect=1.6,
+        )
+        sdims = range(min(4, r.state.shape[1]))
+        self.state_curves = gui.add_uplot(
+            (t, *(r.state[:, d].astype(float) for d in sdims)),
+            (uplot.Series(label="frame"), *(uplot.Series(label=r.state_names[d], stroke=c, width=1.5)
+                                            for d, c in zip(sdims, _COLORS))),
+            title="state (left arm joints)", aspect=1.6,
+        )
+
+    def _rubric(self) -> None:
+        r = self.review
+        items = r.rubric_timeline() if r else []
+        if not items:
+            self.rubric.content = "_No rubric items scored._"
+            return
+        rows = ["| rubric item | points | sim frame | human |", "|---|---|---|---|"]
+        for it in items:
+            human = "" if it["human"] is None else ("scored" if it["human"] else "not scored")
+            rows.append(f"| {it['key']} | {it['points']:g} | {'' if it['frame'] is None else it['frame']} | {human} |")
+        self.rubric.content = "\n".join(rows)
+
+    def refresh_annotation(self) -> None:
+        """Re-read the annotation after an edit (rubric table, title)."""
+        if self.review is None:
+            return
+        from collection.annotations import Annotations
+
+        ann = Annotations.load(self.review.root)
+        self.review.annotation = ann.get(self.review.episode) if self.review.episode in ann else None
+        self._rubric()
+
+    def _show_frame(self) -> None:
+        r = self.review
+        if r is None:
+            return
+        i = int(self.frame.value)
+        for cam, img in r.images(i).items():
+            if cam in self.images:
+                self.images[cam].image = img
+        if self.mirror is not None and self.scene is not None:
+            xpos, xquat = self.scene.show(r.physics_at(i))
+            self.mirror.update(xpos, xquat)
+        self.on_frame(i)
+
+    def refresh(self, snap) -> None:
+        """Advance playback at the episode's fps."""
+        r = self.review
+        if r is None or not self.play.value:
+            return
+        now = time.monotonic()
+        if now - self._last_play < 1.0 / r.fps:
+            return
+        self._last_play = now
+        nxt = int(self.frame.value) + 1
+        if nxt >= r.num_frames:
+            self.play.value = False
+            return
+        self.frame.value = nxt  # runs _show_frame through the slider's callback

@@ -1,0 +1,141 @@
+"""Scripted demonstrations: run a task's expert in simulation and record every frame.
+
+Frame ``k`` of an episode holds the observation at control tick ``k`` (state, physics state, the
+three camera images), the action the expert chose from it, and the joint targets that action set.
+A rubric step that scored while stepping from tick ``k`` is logged on frame ``k + 1`` (or on the last
+frame) in the MCAP file. Saving (video encoding) of an episode overlaps the next episode's rollout.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from tqdm import tqdm
+
+from collection.annotations import EpisodeAnnotation
+from collection.errors import CollectionError
+from collection.from_env import describe_event, observe, rubric_marks, schema_from_env
+from collection.names import safe_child
+from collection.recorder import Recorder
+from collection.segments import segments_from_rubric
+
+
+def _rollout(env, rec: Recorder, max_frames: int | None) -> int:
+    """Run the expert until the env or the expert is done; returns the number of frames recorded."""
+    expert = env.task.expert(env.layout)
+    limit = env.task.max_steps if max_frames is None else min(max_frames, env.task.max_steps)
+    rec.start_episode(env.instruction.goal)
+    carried: tuple[str, ...] = ()  # events observed on the frame being recorded
+    last = None
+    for _ in range(limit):
+        obs = observe(env)
+        action = expert.act(env.view)
+        out = env.step(action)
+        frame = replace(obs, action=action, joint_targets=env.joint_targets(), events=carried)
+        carried = tuple(describe_event(e, env.rubric.progress) for e in out["rubric_events"])
+        if last is not None:
+            rec.add_frame(last)
+        last = frame
+        if env.done or expert.done:
+            break
+    if last is not None:
+        rec.add_frame(replace(last, events=last.events + carried))
+    return rec.num_frames
+
+
+def _annotation(env, task: str, robot: str, seed: int, num_frames: int) -> EpisodeAnnotation:
+    marks = rubric_marks(env)
+    keys = [s.key for s in env.task.steps]
+    return EpisodeAnnotation(
+        task=task,
+        robot=robot,
+        source="scripted",
+        instruction=env.instruction.goal,
+        seed=seed,
+        paraphrases=tuple(env.instruction.paraphrases),
+        segments=segments_from_rubric(env.instruction.steps, keys, marks, num_frames),
+        rubric=marks,
+        progress=float(env.rubric.progress),
+        success=bool(env.rubric.success),
+        tags=("demo",),
+        num_frames=num_frames,
+    )
+
+
+def record_demos(
+    task: str,
+    robot: str,
+    episodes: int,
+    root: Path,
+    seed: int = 0,
+    fps: int = 30,
+    image_size: tuple[int, int] = (224, 224),
+    progress: bool = True,
+    dataset: str | None = None,
+    max_frames: int | None = None,
+    vcodec: str = "libsvtav1",
+) -> dict:
+    """Record ``episodes`` scripted episodes (seeds ``seed .. seed + episodes - 1``).
+
+    The dataset is ``root / dataset`` (default name ``<robot>_<task>``; the name is checked so it
+    cannot leave ``root``) and is appended to when it already exists with the same setup.
+    ``max_frames`` caps each episode below the task's own ``max_steps``. Returns a JSON-serialisable
+    summary: per-episode frames, task progress, success and files written.
+    """
+    from sim.env import make_env
+
+    if episodes <= 0:
+        raise CollectionError(f"episodes must be positive, got {episodes}")
+    path = safe_child(root, dataset or f"{robot}_{task}", "dataset name")
+    t0 = time.perf_counter()
+    env = make_env(robot, task, seed=seed, fps=fps, image_size=tuple(image_size))
+    schema = schema_from_env(env)
+    rows, futures = [], []
+    bar = tqdm(total=episodes, desc=f"{task} demos", unit="ep", disable=not progress)
+    try:
+        with Recorder(path, schema, vcodec=vcodec) as rec:
+            for i in range(episodes):
+                ep_seed = seed + i
+                t_ep = time.perf_counter()
+                env.reset(ep_seed)
+                if schema_from_env(env) != schema:
+                    raise CollectionError(
+                        f"seed {ep_seed} builds a scene whose recorded features differ from seed {seed}'s "
+                        f"(physics state {env.physics_state().shape[0]} vs {schema.physics_state_dim})"
+                    )
+                n = _rollout(env, rec, max_frames)
+                ann = _annotation(env, task, robot, ep_seed, n)
+                futures.append(rec.save_episode_async(ann))
+                rows.append({
+                    "seed": ep_seed,
+                    "frames": n,
+                    "progress": ann.progress,
+                    "success": ann.success,
+                    "record_seconds": round(time.perf_counter() - t_ep, 3),
+                })
+                bar.update(1)
+                bar.set_postfix(progress=f"{ann.progress:.0f}%", frames=n)
+            rec.wait()
+    finally:
+        bar.close()
+        env.close()
+    for row, fut in zip(rows, futures, strict=True):
+        saved = fut.result()
+        row.update(episode_index=saved.index, files=list(saved.files), save_seconds=round(saved.seconds, 3))
+    seconds = time.perf_counter() - t0
+    frames = sum(r["frames"] for r in rows)
+    return {
+        "task": task,
+        "robot": robot,
+        "dataset": str(path),
+        "fps": fps,
+        "image_size": list(image_size),
+        "episodes": rows,
+        "frames": frames,
+        "mean_progress": sum(r["progress"] for r in rows) / len(rows),
+        "success_rate": sum(r["success"] for r in rows) / len(rows),
+        "seconds": round(seconds, 3),
+        "frames_per_second": round(frames / seconds, 3),
+    }

@@ -1,0 +1,413 @@
+"""Record episodes into a LeRobot v3 dataset (through lerobot's own writer) plus one MCAP per episode.
+
+Usage::
+
+    rec = Recorder(root, schema)            # creates the dataset, or resumes it (schema must match)
+    rec.start_episode(instruction.goal)
+    rec.add_frame(RecordedFrame(...))       # per control tick; images may be None (rendered at save)
+    rec.save_episode(annotation)            # or save_episode_async(...) -> Future, or discard_episode()
+    rec.close()
+
+Durability: frames stay in memory until the episode is saved, and every saved episode is sealed —
+``finalize()`` closes lerobot's parquet writers (their footers are only written on close) and the
+next episode goes to new data/video/metadata files, exactly as when lerobot resumes a dataset.
+So a process killed while recording loses only the episode in progress, and a kill inside a save
+is undone on the next open by ``collection.journal``.
+
+Threads: every lerobot call happens on one worker thread that runs the saves in order, so the
+caller can record the next episode while the previous one encodes. The ``render`` callback of a
+save runs on that worker thread.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from collection import journal
+from collection.annotations import ANNOTATIONS_PATH, LOCK_PATH, Annotations, EpisodeAnnotation
+from collection.errors import CollectionError
+from collection.features import (
+    ACTION,
+    DOF_MASK,
+    JOINT_TARGETS,
+    PHYSICS_STATE,
+    STATE,
+    DatasetSchema,
+    image_key,
+)
+from collection.frame import RecordedFrame
+from collection.mcap_writer import episode_mcap
+from collection.names import safe_child
+from sim.action_space import ACTION_DIM
+
+INFO_PATH = "meta/info.json"
+MCAP_DIR = "mcap"
+# What an empty dataset skeleton (created, never saved to) may hold; it is rebuilt on open.
+_SKELETON = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", ANNOTATIONS_PATH, LOCK_PATH}
+
+Renderer = Callable[[np.ndarray], dict[str, np.ndarray]]  # physics state (P,) -> camera -> (H, W, 3)
+
+
+@dataclass(frozen=True)
+class SavedEpisode:
+    index: int
+    num_frames: int
+    files: tuple[str, ...]  # paths relative to the dataset root
+    seconds: float  # wall time the save took
+    annotation: EpisodeAnnotation
+
+
+def mcap_path(episode_index: int) -> str:
+    return f"{MCAP_DIR}/episode_{episode_index:06d}.mcap"
+
+
+class _Episode:
+    def __init__(self, instruction: str):
+        self.instruction = instruction
+        self.frames: list[RecordedFrame] = []
+
+
+class Recorder:
+    """Appends episodes to the dataset at ``root``; see the module docstring."""
+
+    def __init__(
+        self,
+        root: str | Path,
+        schema: DatasetSchema,
+        *,
+        vcodec: str = "libsvtav1",
+        write_mcap: bool = True,
+        jpeg_quality: int = 90,
+        parallel_encoding: bool = False,
+    ):
+        self.root = Path(root).resolve()
+        self.schema = schema
+        self.repo_id = f"local/{self.root.name}"
+        self.vcodec = vcodec
+        self.write_mcap = write_mcap
+        self.jpeg_quality = jpeg_quality
+        # lerobot encodes cameras in a fork()ed process pool when this is set; forking a threaded
+        # process (viser, torch) is unsafe, so it is off unless the caller opts in.
+        self.parallel_encoding = parallel_encoding
+        self.recovered = self._recover()
+        self._ds = self._open_lerobot()
+        self._saved = self._ds.meta.total_episodes
+        self._episode: _Episode | None = None
+        self._worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="wall-save")
+        self._pending: list[concurrent.futures.Future] = []
+
+    @classmethod
+    def open(cls, data_dir: str | Path, name: str, schema: DatasetSchema, **kwargs) -> Recorder:
+        """The dataset ``name`` under ``data_dir``; ``name`` is checked so it cannot escape it."""
+        return cls(safe_child(data_dir, name, "dataset name"), schema, **kwargs)
+
+    # -- opening ---------------------------------------------------------------------------------
+
+    @property
+    def annotations(self) -> Annotations:
+        """The dataset's annotations as on disk now (edit them with ``Annotations.edit(root)``)."""
+        return Annotations.load(self.root)
+
+    def _recover(self) -> str | None:
+        if not (self.root / journal.JOURNAL_DIR).exists():
+            return None
+        annotations = Annotations.load(self.root)
+        return journal.recover(self.root, lambda i: i in annotations)
+
+    def _open_lerobot(self):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        info_path = self.root / INFO_PATH
+        if info_path.is_file():
+            info = json.loads(info_path.read_text())
+            problems = self.schema.mismatches(info)
+            if problems:
+                raise CollectionError(
+                    f"dataset at {self.root} does not match this recorder:\n  " + "\n  ".join(problems)
+                )
+            if info.get("total_episodes", 0) > 0:
+                self._check_annotations(info["total_episodes"])
+                return LeRobotDataset(self.repo_id, root=self.root, vcodec=self.vcodec)
+            # lerobot cannot load a dataset without episodes; rebuild the empty skeleton.
+            self._remove_skeleton()
+        elif self.root.exists():
+            if not self.root.is_dir() or any(self.root.iterdir()):
+                raise CollectionError(f"{self.root} exists and is not a LeRobot dataset (no {INFO_PATH})")
+            self.root.rmdir()  # LeRobotDataset.create insists on making the folder itself
+        return LeRobotDataset.create(
+            self.repo_id,
+            fps=self.schema.fps,
+            features=self.schema.features(),
+            root=self.root,
+            robot_type=self.schema.robot,
+            use_videos=True,
+            vcodec=self.vcodec,
+        )
+
+    def _check_annotations(self, total_episodes: int) -> None:
+        stray = [i for i in Annotations.load(self.root).indices() if i >= total_episodes]
+        if stray:
+            raise CollectionError(
+                f"{self.root / ANNOTATIONS_PATH} annotates episodes {stray} that the dataset "
+                f"({total_episodes} episodes) does not hold"
+            )
+
+    def _remove_skeleton(self) -> None:
+        files = {p.relative_to(self.root).as_posix() for p in self.root.rglob("*") if p.is_file()}
+        extra = sorted(files - _SKELETON)
+        if extra or len(Annotations.load(self.root)):
+            raise CollectionError(
+                f"{self.root} holds no episodes but other files ({extra[:5]}); refusing to overwrite it"
+            )
+        shutil.rmtree(self.root)
+
+    # -- recording -------------------------------------------------------------------------------
+
+    @property
+    def num_episodes(self) -> int:
+        """Episodes saved so far (saves still running are not counted); safe from any thread."""
+        return self._saved
+
+    @property
+    def recording(self) -> bool:
+        return self._episode is not None
+
+    @property
+    def num_frames(self) -> int:
+        return len(self._episode.frames) if self._episode else 0
+
+    def start_episode(self, instruction: str) -> None:
+        if self._episode is not None and self._episode.frames:
+            raise CollectionError(
+                f"an episode with {len(self._episode.frames)} frames is in progress; save or discard it first"
+            )
+        if not instruction:
+            raise CollectionError("an episode needs a non-empty instruction (the LeRobot task string)")
+        self._episode = _Episode(instruction)
+
+    def add_frame(self, frame: RecordedFrame) -> None:
+        if self._episode is None:
+            raise CollectionError("no episode in progress; call start_episode(instruction) first")
+        self._episode.frames.append(self._checked(frame))
+
+    def discard_episode(self) -> int:
+        """Drop the episode in progress; returns how many frames were dropped."""
+        n = self.num_frames
+        self._episode = None
+        return n
+
+    def _checked(self, f: RecordedFrame) -> RecordedFrame:
+        s = self.schema
+        want = {
+            "state": (f.state, len(s.state_names)),
+            "action": (f.action, ACTION_DIM),
+            "joint_targets": (f.joint_targets, len(s.joint_target_names)),
+            "physics_state": (f.physics_state, s.physics_state_dim),
+        }
+        for name, (value, n) in want.items():
+            if np.shape(value) != (n,):
+                raise CollectionError(f"frame {name} has shape {np.shape(value)}, expected ({n},)")
+        out = replace(
+            f,
+            state=np.asarray(f.state, np.float32),
+            action=np.asarray(f.action, np.float32),
+            joint_targets=np.asarray(f.joint_targets, np.float32),
+            physics_state=np.array(f.physics_state, np.float64),  # a copy: callers reuse buffers
+        )
+        if f.images is not None:
+            out.images = self._checked_images(f.images)
+        return out
+
+    def _checked_images(self, images: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        h, w = self.schema.image_size
+        if set(images) != set(self.schema.cameras):
+            raise CollectionError(
+                f"frame images are for cameras {sorted(images)}, expected {list(self.schema.cameras)}"
+            )
+        for cam, img in images.items():
+            if img.shape != (h, w, 3) or img.dtype != np.uint8:
+                raise CollectionError(
+                    f"camera {cam!r} image is {img.dtype}{list(img.shape)}, expected uint8[{h}, {w}, 3]"
+                )
+        return dict(images)
+
+    # -- saving ----------------------------------------------------------------------------------
+
+    def save_episode(self, annotation: EpisodeAnnotation, render: Renderer | None = None) -> SavedEpisode:
+        """Save the episode in progress and wait for it; see :meth:`save_episode_async`."""
+        return self.save_episode_async(annotation, render).result()
+
+    def save_episode_async(
+        self, annotation: EpisodeAnnotation, render: Renderer | None = None
+    ) -> concurrent.futures.Future[SavedEpisode]:
+        """Hand the episode in progress to the save worker and return at once.
+
+        ``annotation.episode_index``, ``num_frames`` and ``mcap`` are filled in by the save. Frames
+        recorded without images are rendered with ``render(physics_state)`` on the worker thread.
+        """
+        episode = self._episode
+        if episode is None or not episode.frames:
+            raise CollectionError("no frames recorded; nothing to save")
+        if render is None and any(f.images is None for f in episode.frames):
+            raise CollectionError("some frames have no images; pass render=... to draw them from physics state")
+        self._episode = None
+        future = self._worker.submit(self._save, episode, annotation, render)
+        self._pending = [f for f in self._pending if not f.done()] + [future]
+        return future
+
+    def wait(self) -> None:
+        """Block until every queued save has finished (re-raising the first failure)."""
+        pending, self._pending = self._pending, []
+        for f in pending:
+            f.result()
+
+    def _save(self, episode: _Episode, annotation: EpisodeAnnotation, render: Renderer | None) -> SavedEpisode:
+        t0 = time.perf_counter()
+        index = self._ds.meta.total_episodes
+        journal.begin(self.root, index)
+        try:
+            self._write_frames(index, episode, annotation, render)
+            self._ds.save_episode(parallel_encoding=self.parallel_encoding)
+            _seal(self._ds)
+            files = self._episode_files(index)
+            ann = replace(
+                annotation,
+                episode_index=index,
+                num_frames=len(episode.frames),
+                mcap=mcap_path(index) if self.write_mcap else None,
+            )
+            with Annotations.edit(self.root) as annotations:
+                annotations.set(ann)  # saved on exit: the commit point
+        except BaseException as e:
+            self._ds.clear_episode_buffer()
+            journal.recover(self.root, lambda i: False)
+            self._ds = self._open_lerobot()
+            raise CollectionError(f"saving episode {index} failed and was rolled back: {e}") from e
+        journal.commit(self.root)
+        self._saved = index + 1
+        return SavedEpisode(index, len(episode.frames), tuple(files), time.perf_counter() - t0, ann)
+
+    def _write_frames(
+        self, index: int, episode: _Episode, annotation: EpisodeAnnotation, render: Renderer | None
+    ) -> None:
+        """One pass over the frames: render what is missing, feed lerobot and the MCAP file.
+
+        Rendered images are dropped after use, so an episode recorded without images never holds
+        all of them in memory at once.
+        """
+        meta = {"task": annotation.task, "source": annotation.source, "episode_index": str(index)}
+        mcap = (
+            episode_mcap(self.root / mcap_path(index), self.schema, episode.instruction, meta, self.jpeg_quality)
+            if self.write_mcap
+            else contextlib.nullcontext(None)
+        )
+        mask = self.schema.dof_mask_array()
+        with mcap as write_mcap:
+            for k, f in enumerate(episode.frames):
+                images = f.images if f.images is not None else self._render(render, f, k)
+                row = {image_key(cam): images[cam] for cam in self.schema.cameras}
+                row.update({
+                    STATE: f.state,
+                    PHYSICS_STATE: f.physics_state,
+                    DOF_MASK: mask,
+                    ACTION: f.action,
+                    JOINT_TARGETS: f.joint_targets,
+                    "task": episode.instruction,
+                })
+                self._ds.add_frame(row)
+                if write_mcap is not None:
+                    write_mcap(replace(f, images=images))
+
+    def _render(self, render: Renderer, frame: RecordedFrame, k: int) -> dict[str, np.ndarray]:
+        try:
+            images = render(frame.physics_state)
+        except Exception as e:
+            raise CollectionError(f"rendering frame {k} from its physics state failed: {e!r}") from e
+        return self._checked_images(images)
+
+    def _episode_files(self, index: int) -> list[str]:
+        from lerobot.datasets.utils import DEFAULT_EPISODES_PATH
+
+        meta = self._ds.meta
+        last = meta.episodes[-1]
+        if last["episode_index"] != index:
+            raise CollectionError(f"lerobot's last episode is {last['episode_index']}, expected {index}")
+        files = [meta.data_path.format(chunk_index=last["data/chunk_index"], file_index=last["data/file_index"])]
+        for key in meta.video_keys:
+            files.append(meta.video_path.format(
+                video_key=key,
+                chunk_index=last[f"videos/{key}/chunk_index"],
+                file_index=last[f"videos/{key}/file_index"],
+            ))
+        files.append(DEFAULT_EPISODES_PATH.format(
+            chunk_index=last["meta/episodes/chunk_index"], file_index=last["meta/episodes/file_index"]
+        ))
+        if self.write_mcap:
+            files.append(mcap_path(index))
+        return files + [ANNOTATIONS_PATH]
+
+    # -- closing ---------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Wait for queued saves, then release the worker. The episode in progress is discarded."""
+        try:
+            self.wait()
+        finally:
+            self._worker.shutdown(wait=True)
+            self._episode = None
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _seal(ds) -> None:
+    """Make the episode just saved durable and leave ``ds`` ready to append in new files.
+
+    lerobot keeps its parquet writers open across episodes and writes their footers only in
+    ``finalize()``; a kill before that leaves every episode of the open file unreadable. After
+    ``finalize()`` we put the object in the state ``LeRobotDataset(repo_id, root)`` starts a
+    resumed recording from (no latest episode, episode index reloaded), so the next episode opens
+    new data, episode-metadata and video files instead of overwriting or re-muxing these ones.
+    Reloading the whole dataset instead would copy all frames into the ``datasets`` cache on every
+    episode.
+    """
+    from lerobot.datasets.utils import load_episodes
+
+    ds.finalize()
+    old = ds.meta.episodes
+    ds.latest_episode = None
+    ds.meta.latest_episode = None
+    ds.meta.episodes = load_episodes(ds.root)
+    _drop_cache(old, ds.meta.episodes)
+
+
+def _drop_cache(old, new) -> None:
+    """Delete the ``datasets`` cache of a superseded episode index (one is made per saved episode).
+
+    The whole builder folder goes, not just the ``.arrow`` file: ``datasets`` treats a folder whose
+    ``dataset_info.json`` survives as already prepared and would fail to load it again.
+    """
+    import datasets
+
+    if old is None:
+        return
+    cache_root = Path(datasets.config.HF_DATASETS_CACHE).resolve()
+    keep = {Path(f["filename"]).resolve().parent for f in new.cache_files}
+    for folder in {Path(f["filename"]).resolve().parent for f in old.cache_files} - keep:
+        if cache_root not in folder.parents:
+            continue  # not a folder the datasets cache owns
+        shutil.rmtree(folder, ignore_errors=True)
+        for lock in folder.parent.glob(f"{folder.name}*.lock"):
+            lock.unlink(missing_ok=True)

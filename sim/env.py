@@ -1,0 +1,225 @@
+"""Env: a robot, a task's scene and its rubric, stepped one control tick at a time.
+
+``step`` never renders (a 224x224 frame costs ~50 ms on this CPU); call ``render`` when an image is
+needed. ``physics_state`` / ``set_physics_state`` capture MuJoCo's full integration state, so an
+episode logged as states can be re-rendered later.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+import sim.tasks  # noqa: F401  (the package's __init__ imports, and so registers, every task)
+from sim import action_space as A
+from sim.controller import Controller, ControllerConfig
+from sim.robots import build_robot, robot_names
+from sim.robots.robot_info import RobotInfo
+from sim.rotations import matrix_to_rot6d
+from sim.rubric import RubricTracker
+from sim.tasks.base import Instruction, Layout, SimError, Task, get_task
+from sim.view import SimView
+
+PHYSICS_DT = 0.002  # target physics step [s]; the exact one divides the control period
+STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+def substeps_for(fps: int) -> int:
+    return max(1, round(1.0 / (fps * PHYSICS_DT)))
+
+
+def state_names() -> tuple[str, ...]:
+    """Names of :meth:`Env.state`'s entries; the same for every robot (absent parts read zero)."""
+    names: list[str] = []
+    for arm in A.ARMS:
+        names += [f"{arm}_{j}" for j in ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")]
+    names += [f"{arm}_gripper" for arm in A.ARMS]
+    for arm in A.ARMS:
+        names += [f"{arm}_ee_{c}" for c in ("x", "y", "z")] + [f"{arm}_ee_r{i}" for i in range(6)]
+    names += ["base_x", "base_y", "base_yaw", "base_vx", "base_vy", "base_wz", "lift", "head_pan", "head_tilt"]
+    return tuple(names)
+
+
+STATE_NAMES = state_names()
+
+
+class Env:
+    def __init__(self, robot: str, task: Task, seed: int, fps: int, image_size: tuple[int, int],
+                 controller_config: ControllerConfig = ControllerConfig()):
+        if fps <= 0 or fps > 500:
+            raise SimError(f"fps must be in (0, 500], got {fps}")
+        if len(image_size) != 2 or min(image_size) <= 0:
+            raise SimError(f"image_size must be (height, width) > 0, got {image_size}")
+        self.robot_name = robot
+        self.task = task
+        self.fps = int(fps)
+        self.substeps = substeps_for(self.fps)
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.controller_config = controller_config
+        self.state_names = STATE_NAMES
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        self._build(seed)
+
+    # -- construction ----------------------------------------------------------------------------
+
+    def _build(self, seed: int) -> None:
+        self._close_renderers()
+        self.seed = int(seed)
+        self.layout: Layout = self.task.sample_layout(self.seed)
+        spec, robot = build_robot(self.robot_name)
+        self.robot: RobotInfo = robot
+        self.task.build(spec, self.layout)
+        try:
+            self.model = spec.compile()
+        except ValueError as e:
+            raise SimError(f"task {self.task.name!r} built a scene MuJoCo rejects: {e}") from e
+        self.model.opt.timestep = 1.0 / (self.fps * self.substeps)
+        self.data = mujoco.MjData(self.model)
+        self.view = SimView(self.model, self.data, self.robot)
+        self._home()
+        self.controller = Controller(self.model, self.data, self.robot, self.fps, self.controller_config, self.view)
+        self.joint_target_names = tuple(self.model.actuator(i).name for i in range(self.model.nu))
+        self._start_episode()
+
+    def _home(self) -> None:
+        """Arms at rest, servos holding that pose, base/lift/head at zero."""
+        mujoco.mj_resetData(self.model, self.data)
+        for arm in self.robot.arms.values():
+            for j, act, q in zip(arm.joints, arm.actuators, arm.home):
+                self.data.qpos[self.model.joint(j).qposadr[0]] = q
+                self.data.ctrl[self.model.actuator(act).id] = q
+            lo, hi = arm.gripper_range
+            for sign, j, act in zip((1, -1), arm.gripper_joints, arm.gripper_actuators):
+                self.data.qpos[self.model.joint(j).qposadr[0]] = sign * hi
+                self.data.ctrl[self.model.actuator(act).id] = sign * hi
+        mujoco.mj_forward(self.model, self.data)
+
+    def _start_episode(self) -> None:
+        self.frame = 0
+        self.rubric = RubricTracker(self.task, self.layout)
+        self.instruction: Instruction = self.task.instruction(self.layout)
+        self.last_target: A.WholeBodyTarget | None = None
+
+    # -- episode ---------------------------------------------------------------------------------
+
+    def reset(self, seed: int | None = None) -> dict:
+        """Back to the start; a new ``seed`` samples (and builds) a new layout, ``None`` keeps it."""
+        if seed is not None and int(seed) != self.seed:
+            self._build(int(seed))
+        else:
+            self._home()
+            self.controller.reset()
+            self._start_episode()
+        return self._obs([])
+
+    def step(self, action: np.ndarray) -> dict:
+        """One control tick: IK -> ctrl, ``substeps`` physics steps, rubric update."""
+        self.last_target = self.controller.step(action)
+        self._physics()
+        return self._after_tick()
+
+    def step_targets(self, target: A.WholeBodyTarget) -> dict:
+        """One control tick from absolute targets (teleop); otherwise as :meth:`step`."""
+        self.controller.command_targets(target)
+        self.last_target = target
+        self._physics()
+        return self._after_tick()
+
+    def _physics(self) -> None:
+        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        if not np.all(np.isfinite(self.data.qpos)):
+            raise SimError(f"physics diverged at frame {self.frame} (t={self.data.time:.3f} s)")
+
+    def _after_tick(self) -> dict:
+        self.frame += 1
+        events = self.rubric.update(self.view, self.frame)
+        return self._obs(events)
+
+    def _obs(self, events: list) -> dict:
+        return {"state": self.state(), "frame": self.frame, "time": float(self.data.time), "rubric_events": events}
+
+    @property
+    def done(self) -> bool:
+        return self.rubric.success or self.frame >= self.task.max_steps
+
+    # -- observations ----------------------------------------------------------------------------
+
+    def state(self) -> np.ndarray:
+        """(S,) float32 proprioception, named by :attr:`state_names`."""
+        v = self.view
+        parts = [np.array([v.joint_pos(j) for j in self.robot.arms[a].joints]) for a in A.ARMS]
+        parts.append(np.array([v.gripper_opening(a) for a in A.ARMS]))
+        for a in A.ARMS:
+            pos, rot = v.ee_pose_base(a)
+            parts += [pos, matrix_to_rot6d(rot)]
+        base_pos, _ = v.base_pose()
+        parts.append(np.array([base_pos[0], base_pos[1], v.base_yaw()]))
+        parts += [v.base_velocity(), np.array([v.lift_height()]), v.head_angles()]
+        return np.concatenate(parts).astype(np.float32)
+
+    def joint_targets(self) -> np.ndarray:
+        """(nu,) the ctrl last sent to the actuators, named by :attr:`joint_target_names`."""
+        return self.data.ctrl.astype(np.float32).copy()
+
+    def physics_state(self) -> np.ndarray:
+        """(n,) float64 full integration state (time, qpos, qvel, act, ctrl, ...)."""
+        s = np.empty(mujoco.mj_stateSize(self.model, STATE_SPEC))
+        mujoco.mj_getState(self.model, self.data, s, STATE_SPEC)
+        return s
+
+    def set_physics_state(self, state: np.ndarray) -> None:
+        state = np.asarray(state, dtype=float)
+        n = mujoco.mj_stateSize(self.model, STATE_SPEC)
+        if state.shape != (n,):
+            raise SimError(f"physics state must have shape ({n},) for this scene, got {state.shape}")
+        mujoco.mj_setState(self.model, self.data, state, STATE_SPEC)
+        mujoco.mj_forward(self.model, self.data)
+        self.controller.reset(from_ctrl=True)
+        self.frame = int(round(self.data.time * self.fps))
+
+    # -- rendering -------------------------------------------------------------------------------
+
+    def render(self, camera: str, width: int | None = None, height: int | None = None) -> np.ndarray:
+        """(H, W, 3) uint8 image from one of ``robot.cameras`` (default size: ``image_size``)."""
+        if camera not in self.robot.cameras:
+            raise SimError(f"unknown camera {camera!r}; valid cameras: {', '.join(self.robot.cameras)}")
+        h = int(height or self.image_size[0])
+        w = int(width or self.image_size[1])
+        key = (h, w)
+        if key not in self._renderers:
+            self._ensure_framebuffer(h, w)
+            try:
+                self._renderers[key] = mujoco.Renderer(self.model, height=h, width=w)
+            except mujoco.FatalError as e:
+                raise SimError(
+                    f"offscreen rendering failed ({e}); set MUJOCO_GL=egl before mujoco is first imported "
+                    "(importing sim first does it)"
+                ) from e
+        r = self._renderers[key]
+        r.update_scene(self.data, camera=camera)
+        return r.render()
+
+    def _ensure_framebuffer(self, h: int, w: int) -> None:
+        # The offscreen buffer is fixed at compile time; grow it before a larger renderer is made.
+        vis = self.model.vis.global_
+        vis.offwidth = max(vis.offwidth, w)
+        vis.offheight = max(vis.offheight, h)
+
+    def _close_renderers(self) -> None:
+        for r in self._renderers.values():
+            r.close()
+        self._renderers = {}
+
+    def close(self) -> None:
+        self._close_renderers()
+
+
+def make_env(robot: str, task: str, seed: int = 0, fps: int = 30, image_size: tuple[int, int] = (224, 224),
+             controller_config: ControllerConfig = ControllerConfig()) -> Env:
+    """Build ``task`` for ``robot``; errors name the valid robots / tasks."""
+    if robot not in robot_names():
+        raise SimError(f"unknown robot {robot!r}; valid robots: {', '.join(robot_names())}")
+    t = get_task(task)
+    if robot not in t.robots:
+        raise SimError(f"task {task!r} does not support robot {robot!r}; it supports: {', '.join(t.robots)}")
+    return Env(robot, t, seed, fps, image_size, controller_config)

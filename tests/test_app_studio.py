@@ -1,0 +1,250 @@
+"""The studio's Python API without a browser: teleop, operator lock, recording, datasets, annotation."""
+
+from __future__ import annotations
+
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np
+import pytest
+
+from app.errors import AppError
+from app.studio import Studio, StudioConfig
+from app.teleop import mat_to_quat
+
+SMALL = dict(image_size=(32, 48), vcodec="h264", write_mcap=True, threads=False, panel_size=32)
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory):
+    s = Studio(StudioConfig(data_dir=tmp_path_factory.mktemp("data"), **SMALL))
+    s.connect(1)
+    s.connect(2)
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def recorded(studio):
+    """Two episodes recorded back to back: the second starts while the first is still saving."""
+    studio.take_control(1)
+    studio.start_recording(1)
+    studio.step(8)
+    first = studio.stop_recording(1)
+    studio.start_recording(1)  # must not wait for the first save
+    studio.step(5)
+    second = studio.stop_recording(1)
+    saved = [first.future.result(timeout=120), second.future.result(timeout=120)]
+    studio.release_control(1)
+    return studio, saved
+
+
+def test_teleop_moves_end_effector(studio):
+    studio.take_control(1)
+    try:
+        start, _ = studio.ee_pose_world("left")
+        pos, rot = studio.target_world("left")
+        goal = pos + np.array([0.0, 0.03, 0.05])
+        studio.teleop_set_target(1, "left", goal, mat_to_quat(rot))
+        snap = studio.step(45)
+        end, _ = studio.ee_pose_world("left")
+        assert np.linalg.norm(end - goal) < 0.01, (start, end, goal)
+        # The logged action is relative: it shrinks as the EE reaches the target.
+        assert np.linalg.norm(snap.action[0:3]) < 0.01
+        assert snap.frame == 45
+    finally:
+        studio.release_control(1)
+
+
+def test_operator_lock_and_disconnect(studio):
+    studio.take_control(1)
+    with pytest.raises(AppError, match="browser 1 is operating"):
+        studio.take_control(2)
+    pos, rot = studio.target_world("right")
+    with pytest.raises(AppError, match="does not hold the operator lock"):
+        studio.teleop_set_target(2, "right", pos, mat_to_quat(rot))
+    with pytest.raises(AppError, match="does not hold"):
+        studio.start_recording(2)
+    # Browser 1 starts a motion, then closes mid-teleop.
+    studio.teleop_set_target(1, "right", pos + np.array([0.0, 0.0, 0.08]), mat_to_quat(rot))
+    studio.step(3)
+    studio.disconnect(1)
+    assert studio.lock.holder is None
+    held = studio.command.snapshot().arms["right"].pos
+    measured = studio.env.view.ee_pose_base("right")[0]
+    assert np.allclose(held, measured)  # the target is where the arm is, not where it was going
+    assert np.all(studio.command.snapshot().base_vel == 0)
+    studio.step(10)
+    after = studio.env.view.ee_pose_base("right")[0]
+    assert np.linalg.norm(after - measured) < 0.01
+    studio.take_control(2)
+    studio.release_control(2)
+    studio.connect(1)
+
+
+def test_record_episodes_to_lerobot(recorded):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    studio, saved = recorded
+    assert [s.index for s in saved] == [0, 1]
+    assert [s.num_frames for s in saved] == [8, 5]
+    root = studio.dataset_path(studio.current_dataset())
+    ds = LeRobotDataset(f"local/{root.name}", root=root)
+    assert ds.meta.total_episodes == 2 and ds.num_frames == 13
+    item = ds[0]
+    assert tuple(item["observation.images.head"].shape) == (3, 32, 48)
+    assert item["action"].shape[0] == 26
+    assert isinstance(item["task"], str) and item["task"]
+    ann = json.loads((root / "meta" / "wall_annotations.json").read_text())
+    ep0 = ann["episodes"]["0"]
+    assert ep0["source"] == "teleop" and ep0["num_frames"] == 8 and ep0["seed"] == 0
+    assert ann["episodes"]["1"]["seed"] == 1  # the reset phase moved on to the next seed
+    assert (root / ep0["mcap"]).is_file()
+
+
+def test_recording_controls(recorded):
+    studio, _ = recorded
+    studio.take_control(1)
+    try:
+        with pytest.raises(AppError, match="not recording"):
+            studio.stop_recording(1)
+        studio.start_recording(1)
+        studio.step(4)
+        with pytest.raises(AppError, match="already recording"):
+            studio.start_recording(1)
+        with pytest.raises(AppError, match="stop or discard"):
+            studio.configure(1, seed=5)
+        assert studio.recording_status().frames == 4
+        seed = studio.spec.seed
+        studio.rerecord(1)  # discard and start again from the same seed
+        assert studio.spec.seed == seed and studio.recording_status().frames == 0
+        studio.step(2)
+        assert studio.discard_recording(1) == 2
+        assert not studio.recording_status().recording
+        with pytest.raises(AppError, match="dataset name"):
+            studio.start_recording(1, dataset="../escape")
+    finally:
+        studio.release_control(1)
+
+
+def test_resume_appends(recorded, tmp_path):
+    studio, _ = recorded
+    name = studio.current_dataset()
+    studio.recording.release(name)  # a second studio on the same folder, as after a restart
+    other = Studio(StudioConfig(data_dir=studio.data_dir, **SMALL))
+    try:
+        other.connect(7)
+        other.take_control(7)
+        other.start_recording(7)
+        other.step(3)
+        other.stop_recording(7).future.result(timeout=120)
+        summary = {d.name: d for d in other.datasets()}[name]
+        assert summary.total_episodes == 3 and not summary.broken
+        other.recording.release(name)
+        # Episode deletion: later episodes shift down, annotations follow.
+        assert other.delete_episode(name, 1) == 2
+        summary = {d.name: d for d in other.datasets()}[name]
+        assert [e.length for e in summary.episodes] == [8, 3]
+    finally:
+        other.close()
+
+
+def test_annotation_edits_persist(recorded):
+    from app.annotate import AnnotationEditor
+
+    studio, _ = recorded
+    name = studio.current_dataset()
+    editor = studio.annotations(name)
+    keys = editor.rubric_keys(0)
+    editor.set_instruction(0, "sort the blocks by colour")
+    editor.set_paraphrases(0, ["put blocks on matching patches", "  ", "colour sort"])
+    editor.add_segment(0, 0, 4, "reach the red block")
+    editor.add_segment(0, 4, 8, "lift it")
+    editor.set_override(0, keys[0], True, note="judged by hand")
+    editor.set_success(0, True)
+    editor.set_tags(0, ["good", "demo", "good"])
+    with pytest.raises(AppError, match="0 <= start < end"):
+        editor.add_segment(0, 5, 99, "too long")
+    with pytest.raises(AppError, match="valid"):
+        editor.set_override(0, "no_such_step", True)
+
+    fresh = AnnotationEditor(studio.dataset_path(name)).get(0)  # re-read from disk, as after a restart
+    assert fresh.instruction == "sort the blocks by colour"
+    assert fresh.paraphrases == ("put blocks on matching patches", "colour sort")
+    assert [(s.start, s.end, s.text) for s in fresh.segments] == [(0, 4, "reach the red block"), (4, 8, "lift it")]
+    assert keys[0] in fresh.scored_keys() and fresh.effective_progress() > 0
+    assert fresh.success is True and fresh.extra["auto_success"] is False
+    assert fresh.tags == ("good", "demo")
+    # Clearing the human verdicts restores the simulator's scores.
+    editor.set_override(0, keys[0], None)
+    editor.set_success(0, None)
+    again = AnnotationEditor(studio.dataset_path(name)).get(0)
+    assert keys[0] not in again.scored_keys() and again.success is False
+
+
+def test_review_episode(recorded):
+    from app.review import ReviewScene
+
+    studio, _ = recorded
+    review = studio.review(studio.current_dataset(), 0)
+    assert review.num_frames == 8 and review.action.shape == (8, 26)
+    images = review.images(3)
+    assert set(images) == {"head", "left_wrist", "right_wrist"}
+    assert images["head"].shape == (32, 48, 3) and images["head"].dtype == np.uint8
+    ann = review.annotation
+    scene = ReviewScene(ann.robot, ann.task, ann.seed, review.fps)
+    xpos, _ = scene.show(review.physics_at(7))
+    assert xpos.shape == (scene.env.model.nbody, 3)
+    with pytest.raises(AppError, match="out of range"):
+        review.images(8)
+
+
+def test_broken_datasets_are_listed(recorded):
+    studio, _ = recorded
+    bad_json = studio.data_dir / "bad_json"
+    (bad_json / "meta").mkdir(parents=True)
+    (bad_json / "meta" / "info.json").write_text("{ not json")
+    half = studio.data_dir / "half_written"
+    (half / "meta").mkdir(parents=True)
+    (half / "meta" / "info.json").write_text(json.dumps({"fps": 30, "features": {}, "total_episodes": 2}))
+    listing = {d.name: d for d in studio.datasets()}
+    assert listing["bad_json"].broken and "not valid JSON" in listing["bad_json"].reason
+    assert listing["half_written"].broken and listing["half_written"].reason
+    assert not listing[studio.current_dataset()].broken
+    with pytest.raises(AppError, match="no dataset"):
+        studio.dataset_path("does_not_exist")
+
+
+def test_mobile_drive_pad_deadman(tmp_path):
+    s = Studio(StudioConfig(data_dir=tmp_path, robot="mobile_aloha", **SMALL))
+    try:
+        s.connect(3)
+        s.take_control(3)
+        s.drive(3, 0.2, 0.0, 0.0)
+        s.step(10)
+        assert s.env.view.base_velocity()[0] > 0.05
+        s.command._drive_expires = 0.0  # the button was released long ago: the deadman fires next tick
+        s.step(15)
+        assert np.all(s.command.snapshot().base_vel == 0)
+        assert abs(s.env.view.base_velocity()[0]) < 0.05
+        s.set_lift(3, 0.1)
+        s.set_head(3, 0.3, -0.2)
+        assert s.command.snapshot().lift == pytest.approx(0.1)
+        with pytest.raises(AppError, match="must be finite"):
+            s.set_head(3, float("nan"), 0.0)
+    finally:
+        s.close()
+
+
+def test_fixed_robot_has_no_base(studio):
+    studio.take_control(2)
+    try:
+        with pytest.raises(AppError, match="has no mobile base"):
+            studio.drive(2, 0.1, 0, 0)
+        with pytest.raises(AppError, match="unknown robot"):
+            studio.configure(2, robot="r2d2")
+    finally:
+        studio.release_control(2)

@@ -16,7 +16,8 @@ import time
 from dataclasses import dataclass
 
 from sim.env import make_env
-from sim.errors import SimError, get_task, task_names
+from sim.errors import SimError
+from sim.tasks.base import get_task, task_names
 
 TASKS_A = ("block_sorting", "color_block_sorting", "fruit_sorting", "switch_pressing", "ring_stacking")
 

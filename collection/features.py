@@ -97,7 +97,7 @@ class DatasetSchema:
             problems.append(f"robot: dataset has {info.get('robot_type')!r}, recorder has {self.robot!r}")
         if info.get("fps") != self.fps:
             problems.append(f"fps: dataset has {info.get('fps')}, recorder has {self.fps}")
-        have = {k: v for k, v in info.get("features", {}).items()}
+        have = info.get("features", {})
         disk_cams = sorted(k[len(IMAGE_PREFIX) :] for k in have if k.startswith(IMAGE_PREFIX))
         if disk_cams != sorted(self.cameras):
             problems.append(f"cameras: dataset has {disk_cams}, recorder has {sorted(self.cameras)}")

@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import fcntl
 import json
+import os
 import shutil
 import time
 from collections.abc import Callable
@@ -90,6 +92,7 @@ class Recorder:
         parallel_encoding: bool = False,
     ):
         self.root = Path(root).resolve()
+        self._lock = _lock_dataset(self.root)
         self.schema = schema
         self.repo_id = f"local/{self.root.name}"
         self.vcodec = vcodec
@@ -98,8 +101,14 @@ class Recorder:
         # lerobot encodes cameras in a fork()ed process pool when this is set; forking a threaded
         # process (viser, torch) is unsafe, so it is off unless the caller opts in.
         self.parallel_encoding = parallel_encoding
-        self.recovered = self._recover()
-        self._ds = self._open_lerobot()
+        # SVT-AV1 prints its whole configuration per encoded video otherwise; keep errors only.
+        os.environ.setdefault("SVT_LOG", "1")
+        try:
+            self.recovered = self._recover()
+            self._ds = self._open_lerobot()
+        except BaseException:
+            self._lock.close()
+            raise
         self._saved = self._ds.meta.total_episodes
         self._episode: _Episode | None = None
         self._worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="wall-save")
@@ -364,12 +373,29 @@ class Recorder:
         finally:
             self._worker.shutdown(wait=True)
             self._episode = None
+            self._lock.close()
 
     def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _lock_dataset(root: Path):
+    """Hold an exclusive lock on ``root`` for a recorder's lifetime (the OS drops it if we die).
+
+    The lock file sits beside the dataset folder because ``LeRobotDataset.create`` insists on
+    creating that folder itself.
+    """
+    root.parent.mkdir(parents=True, exist_ok=True)
+    fh = open(root.parent / f".{root.name}.recorder.lock", "a+")  # noqa: SIM115 - held until close()
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise CollectionError(f"dataset {root} is already open in another recorder; close that one first") from None
+    return fh
 
 
 def _seal(ds) -> None:

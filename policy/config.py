@@ -164,6 +164,12 @@ class WallOSSConfig:
     def replace(self, **changes: Any) -> WallOSSConfig:
         return dataclasses.replace(self, **changes)
 
+    def with_fps(self, fps: float, seconds: float = 1.0) -> WallOSSConfig:
+        """Set the action horizon to ``seconds`` of frames at the data's control rate."""
+        if fps <= 0:
+            raise PolicyError(f"fps must be positive, got {fps}")
+        return self.replace(action=dataclasses.replace(self.action, horizon=max(1, round(fps * seconds))))
+
     def with_action_tokenizer(self, tokenizer: Any) -> WallOSSConfig:
         """Size the discrete-action vocabulary from an action tokenizer (``vocab_size``, ``num_tokens``)."""
         return self.replace(action_vocab_size=int(tokenizer.vocab_size), num_action_tokens=int(tokenizer.num_tokens))

@@ -146,7 +146,7 @@ class SequenceBuilder:
     def action_sample(
         self,
         images: Mapping[str, np.ndarray],
-        instruction: str,
+        instruction: str | Sequence[str],  # several = goal / step-level / paraphrases: one drawn per sample
         state: np.ndarray | None = None,
         actions: np.ndarray | None = None,  # (h <= H, A) normalised
         dof_mask: np.ndarray | None = None,  # (A,) bool; default all DoFs
@@ -157,6 +157,10 @@ class SequenceBuilder:
     ) -> Sample:
         """A robot sample; at inference leave ``actions``/``action_codes`` out."""
         rng = rng or np.random.default_rng()
+        if not isinstance(instruction, str):
+            if not instruction:
+                raise PolicyError("instruction list is empty")
+            instruction = instruction[int(rng.integers(len(instruction)))] if train else instruction[0]
         out = _Tokens()
         self._header(out, embodiment)
         pixels, grids = self._images(out, images)

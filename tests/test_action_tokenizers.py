@@ -33,6 +33,16 @@ N_TRAIN, N_VAL = 768, 128
 STEPS = 300
 
 
+@pytest.fixture(scope="module", autouse=True)
+def single_thread():
+    # These tensors are tiny: on a shared 2-core machine, intra-op threads only spin and wait
+    # (measured: 20x the CPU time of one thread for the same training run).
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 @pytest.fixture(scope="module")
 def data() -> dict[str, np.ndarray]:
     return smooth_chunks(N_TRAIN + N_VAL, horizon=H, state_dim=8, visual_dim=32, seed=0)

@@ -43,7 +43,7 @@ def app(tmp_path):
     from app.studio import StudioConfig
 
     # Small everything: the browser renders WebGL in software on two shared cores.
-    cfg = StudioConfig(image_size=(32, 48), vcodec="h264", panel_size=48, camera_hz=2.0)
+    cfg = StudioConfig(image_size=(32, 48), fps=10, vcodec="h264", panel_size=48, camera_hz=2.0)
     server = start(port=_free_port(), data_dir=tmp_path / "data", config=cfg, scene_hz=10.0, shadows=False)
     yield server
     server.close()
@@ -70,14 +70,14 @@ def test_record_from_the_browser(app, tmp_path):
 
         page.get_by_role("button", name="Start recording").click(timeout=60_000)
         _wait(lambda: studio.recording_status().recording, 30, "recording to start")
-        _wait(lambda: studio.recording_status().frames >= 10, 30, "frames to be recorded")
+        _wait(lambda: studio.recording_status().frames >= 5, 30, "frames to be recorded")
         stop = page.get_by_role("button", name="Stop & save")
         stop.wait_for(timeout=60_000)
         page.screenshot(path=str(tmp_path / "recording.png"))
         stop.click(timeout=60_000)
         _wait(lambda: not studio.recording_status().recording, 30, "recording to stop")
         saved = studio.wait_saves(timeout=150)
-        assert len(saved) == 1 and saved[0].num_frames >= 10
+        assert len(saved) == 1 and saved[0].num_frames >= 5
 
         # The page shows the saved episode count once the panels refresh.
         page.get_by_text("Episodes saved in dataset: 1").wait_for(timeout=60_000)

@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import cv2
@@ -186,9 +185,10 @@ def run_and_kill(mode: str, root: Path) -> None:
         if mode == "in_save":
             assert proc.wait(timeout=120) == -signal.SIGKILL  # it killed itself mid-save
             return
-        deadline = time.time() + 120
-        while time.time() < deadline and proc.stdout.readline().strip() != "RECORDING":
-            pass
+        line = "?"
+        while line and line.strip() != "RECORDING":
+            line = proc.stdout.readline()  # "" once the child has exited
+        assert line, f"the recording child exited early with code {proc.wait()}"
         os.kill(proc.pid, signal.SIGKILL)
         assert proc.wait(timeout=30) == -signal.SIGKILL
     finally:
@@ -232,6 +232,8 @@ def test_resume_appends_and_mismatch_is_refused(tmp_path):
         record(rec, 3)
     with Recorder(root, make_schema()) as rec:
         assert rec.num_episodes == 1
+        with pytest.raises(CollectionError, match="already open in another recorder"):
+            Recorder(root, make_schema())
         assert record(rec, 2, episode=1).index == 1
     assert load(root).num_episodes == 2
     cases = {

@@ -254,12 +254,14 @@ def test_resume_from_checkpoint_matches_uninterrupted(two_rank_results: Path, ru
 def test_dmuon_shards_resume_on_another_world_size(two_rank_results: Path, reference) -> None:
     """The 2-rank DMuon checkpoint, merged, resumes a 1-rank DMuon run that ends where the 2-rank one does."""
     shards = [load_state(two_rank_results / f"dmuon_ckpt_r{r}") for r in range(2)]
-    with pytest.raises(PolicyError, match="merge_dmuon_shards"):
-        merge_dmuon_shards(shards[:1])
-    saved = shards[0]
+    with pytest.raises(PolicyError, match="one shard per rank"):
+        merge_dmuon_shards([shards[0]["optim"]["muon"]])
+    saved = load_state(two_rank_results / "dmuon_ckpt_r0")
     saved["optim"]["muon"] = merge_dmuon_shards([s["optim"]["muon"] for s in shards])
     dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{_free_port()}", rank=0, world_size=1)
     try:
+        with pytest.raises(PolicyError, match="merge_dmuon_shards"):  # one rank's shard alone
+            train(make_model(), "dmuon", range(RESUME_AT, STEPS), rank=0, world=1, state=shards[0], micro=2)
         model = make_model()
         model.load_state_dict(saved["params"])
         train(model, "dmuon", range(RESUME_AT, STEPS), rank=0, world=1, state=saved, micro=2)

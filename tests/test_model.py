@@ -212,6 +212,7 @@ def test_presets_and_config_json_round_trip():
     assert (full.text.hidden_size, full.text.num_layers, full.text.num_kv_heads) == (2048, 36, 2)
     assert full.vision.fullatt_block_indexes == (7, 15, 23, 31)
     assert WallOSSConfig.from_dict(full.to_dict()) == full
+    assert full.action.horizon == 32 and full.with_fps(50).action.horizon == 50
     with pytest.raises(PolicyError, match="debug"):
         WallOSSConfig.preset("nope")
     with pytest.raises(PolicyError, match="mrope_section"):
@@ -270,3 +271,37 @@ def test_bf16_build_runs_losses_and_sampling(batch):
     out["loss"].backward()
     actions = model.sample_actions(batch.to("cpu", torch.bfloat16), num_steps=2)
     assert actions.dtype == torch.float32 and torch.isfinite(actions).all()
+
+
+def test_split_attention_equals_one_joint_attention_over_the_sequence(model, batch):
+    """The per-stream computation is exactly one SDPA over [VL, flow] with the joint MoT mask."""
+    import torch.nn.functional as F
+
+    from policy.model.mask import flow_mask, vl_mask
+    from policy.model.mot import _attn_in, _attn_out
+    from policy.model.rope import text_positions
+
+    torch.manual_seed(0)
+    cfg, layer = model.config, model.decoder.layers[0]
+    horizon = cfg.action.horizon
+    x_vl = torch.randn(2, batch.input_ids.shape[1], cfg.text.hidden_size)
+    x_act = torch.randn(2, horizon, cfg.action.hidden_size)
+    cond = torch.randn(2, cfg.action.hidden_size)
+    rope_vl = model.decoder.rotary_emb(batch.position_ids)
+    rope_act = model.decoder.rotary_emb(text_positions(batch.flow_position, horizon))
+    with torch.no_grad():
+        out_vl, out_act, _ = layer(
+            x_vl, x_act, rope_vl, rope_act, vl_mask(batch.attention_mask),
+            flow_mask(batch.attention_mask, batch.token_types, horizon), cond,
+        )
+        q1, k1, v1, g1 = _attn_in(layer, x_vl, rope_vl, None)
+        q2, k2, v2, g2 = _attn_in(layer.action_expert, x_act, rope_act, cond)
+        mask = joint_mask(batch.attention_mask, batch.token_types, horizon)
+        o = F.scaled_dot_product_attention(
+            torch.cat([q1, q2], 2), torch.cat([k1, k2], 2), torch.cat([v1, v2], 2), attn_mask=mask, enable_gqa=True
+        )
+        length = x_vl.shape[1]
+        ref_vl = _attn_out(layer, x_vl, o[:, :, :length], g1, None)
+        ref_act = _attn_out(layer.action_expert, x_act, o[:, :, length:], g2, cond)
+    torch.testing.assert_close(out_vl, ref_vl, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(out_act, ref_act, rtol=1e-5, atol=1e-5)

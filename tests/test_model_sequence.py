@@ -97,3 +97,11 @@ def test_collate_pads_right_and_validates(builder):
         builder.action_sample({}, "go", actions=np.zeros((99, 26)))
     with pytest.raises(PolicyError, match="action_vocab_size"):
         builder.action_sample({}, "go", action_codes=np.array([10_000]))
+
+
+def test_one_instruction_granularity_is_drawn_per_training_sample(builder):
+    choices = ["tidy up the desk", "throw it into the trash can"]
+    decode = lambda s: builder.tokenizer.decode(s.input_ids.tolist())
+    drawn = {decode(builder.action_sample({}, choices, train=True, rng=np.random.default_rng(i))) for i in range(12)}
+    assert len(drawn) == 2
+    assert "Instruction: tidy up the desk " in decode(builder.action_sample({}, choices))  # inference: the first

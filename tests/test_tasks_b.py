@@ -97,7 +97,7 @@ def test_nothing_scores_at_the_start():
 def test_cup_rubric_on_placed_states():
     env = _env("cup_grasping")
     z = scene.TABLE_HEIGHT
-    cx, cy = cup_mod.CENTER
+    cx, cy = cup_mod.center()
     # Cup standing on the plate while the plate is still off-centre: gated by "must first push plate".
     px, py = env.layout.params["plate"]
     _set_free(env, "cup", [px, py, z + cup_mod.PLATE_TOP + 0.001])
@@ -119,7 +119,7 @@ def test_cup_rubric_on_placed_states():
 def test_cup_rubric_latches_through_the_tracker():
     env = _env("cup_grasping")
     tracker = RubricTracker(env.task, env.layout)
-    cx, cy = cup_mod.CENTER
+    cx, cy = cup_mod.center()
     _set_free(env, "plate", [cx, cy, scene.TABLE_HEIGHT])
     assert [e.key for e in tracker.update(env.view, 1)] == ["push_plate"]
     _set_free(env, "plate", [cx + 0.2, cy, scene.TABLE_HEIGHT])  # pushed away again: stays scored
@@ -147,7 +147,7 @@ def test_pot_lid_rubric_on_placed_states():
 def test_spoon_rubric_on_placed_states():
     env = _env("spoon_in_bowl")
     z = scene.TABLE_HEIGHT
-    cx, cy = spoon_mod.CENTER
+    cx, cy = spoon_mod.center()
     _set_free(env, "bowl", [cx, cy, z])
     _settle(env)
     assert _eval(env) == {"move"}

@@ -20,6 +20,7 @@ from sim import scene
 from sim.rotations import axis_angle_to_matrix, matrix_to_quat
 from sim.tasks import predicates
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
+from sim.tasks.carry import body_origin, carry_target, ee_backward, ee_offset
 from sim.tasks.primitives import (
     CLOSED,
     OPEN,
@@ -45,7 +46,6 @@ if TYPE_CHECKING:  # pragma: no cover
     from sim.tasks.primitives import ArmContext
     from sim.view import SimView
 
-CENTER = (float(np.mean(scene.WORKSPACE.x)), float(np.mean(scene.WORKSPACE.y)))
 CUP = VesselShape(radius=0.024, height=0.085, wall=0.004, floor=0.006, segments=12)
 PLATE_RADIUS = 0.08
 PLATE_TOP = 0.018  # disc thickness: where a cup's floor rests, above the table
@@ -56,6 +56,11 @@ LIFT_HEIGHT = 0.03
 GRASP = PickPlaceParams(grasp_dz=0.004, hover=0.10, close_time=0.7)
 PUSH_Z = 0.026  # EE height above the table while pushing: fingertips 1.2 cm up, below the plate's rim
 PUSH_CONTACT = 0.010  # from the EE axis to the fingertips' pushing face (measured: the tips taper)
+
+
+def center() -> tuple[float, float]:
+    """The middle of the shared workspace (world xy); read lazily because ``sim.scene`` imports this package."""
+    return float(np.mean(scene.WORKSPACE.x)), float(np.mean(scene.WORKSPACE.y))
 
 
 def cup_axis(view: "SimView") -> np.ndarray:
@@ -88,8 +93,9 @@ class CupGrasping(Task):
         rng = np.random.default_rng(seed)
         # side +1: plate on the left, cup on the right (taken by the right arm); -1 mirrors it.
         side = float(rng.choice([-1.0, 1.0]))
-        plate = [CENTER[0] + rng.uniform(-0.04, 0.04), CENTER[1] + side * rng.uniform(0.14, 0.19)]
-        cup = [CENTER[0] + rng.uniform(-0.05, 0.05), CENTER[1] - side * rng.uniform(0.17, 0.21)]
+        cx, cy = center()
+        plate = [cx + rng.uniform(-0.04, 0.04), cy + side * rng.uniform(0.14, 0.19)]
+        cup = [cx + rng.uniform(-0.05, 0.05), cy - side * rng.uniform(0.17, 0.21)]
         # Mouth direction: between the static arms' and the mobile arms' forward directions.
         mouth_yaw = -side * rng.uniform(np.deg2rad(10.0), np.deg2rad(80.0))
         return Layout(
@@ -138,7 +144,7 @@ class CupGrasping(Task):
         done: set[str] = set()
         plate = view.body_pos("plate")
         plate_flat = view.body_rot("plate")[2, 2] > np.cos(np.deg2rad(10.0))
-        if plate_flat and np.linalg.norm(plate[:2] - np.asarray(CENTER)) < PLATE_TOL:
+        if plate_flat and np.linalg.norm(plate[:2] - np.asarray(center())) < PLATE_TOL:
             done.add("push_plate")
         if "push_plate" not in scored | done:
             return done
@@ -168,7 +174,7 @@ class CupGrasping(Task):
             pusher, picker = ("left", "right") if layout.params["side"] > 0 else ("right", "left")
             frames = arm_frames(view)
             return [
-                (pusher, [PushTo(frames[pusher], "plate", CENTER, PLATE_RADIUS)]),
+                (pusher, [PushTo(frames[pusher], "plate", center(), PLATE_RADIUS)]),
                 (pusher, [Home()]),
                 (picker, upright_and_place_segments(view, picker)),
                 home_both(),
@@ -276,51 +282,41 @@ def upright_rot(view: "SimView", arm: str, toward_xy) -> np.ndarray:
     return np.column_stack([x, np.cross(z, x), z])
 
 
+def plate_top(view: "SimView") -> np.ndarray:
+    return view.body_pos("plate") + view.body_rot("plate")[:, 2] * PLATE_TOP
+
+
 def upright_and_place_segments(view: "SimView", arm: str) -> list[Segment]:
+    """Grasp the lying cup across its body, lift it, turn it upright in the hand, stand it on the plate."""
     z = scene.TABLE_HEIGHT
-    held: dict[str, np.ndarray] = {}
 
     def cup_grasp_point(v: "SimView") -> np.ndarray:
         return base_point(v, cup_center_world(v))
 
     def raised(v: "SimView") -> np.ndarray:
         ee, _ = v.ee_pose_base(arm)
-        out = ee.copy()
-        out[2] = base_point(v, [0, 0, z + 0.17])[2]
-        return out
-
-    def above_plate(dz: float):
-        def fn(v: "SimView") -> np.ndarray:
-            # Move the EE by the offset that brings the cup's floor over the plate's centre.
-            ee, _ = v.ee_pose_base(arm)
-            cup_floor = base_point(v, v.body_pos("cup"))
-            plate = v.body_pos("plate")
-            goal = base_point(v, [plate[0], plate[1], plate[2] + PLATE_TOP + dz])
-            held["at"] = ee + goal - cup_floor
-            return held["at"]
-
-        return fn
-
-    def back_off(v: "SimView") -> np.ndarray:
-        ee, rot = v.ee_pose_base(arm)
-        return ee - 0.09 * rot[:, 0] * np.array([1.0, 1.0, 0.0])
+        return np.array([ee[0], ee[1], base_point(v, [0.0, 0.0, z + 0.17])[2]])
 
     def rot_up(v: "SimView") -> np.ndarray:
-        return upright_rot(v, arm, CENTER)
+        return upright_rot(v, arm, center())
 
-    def high_above_cup(v: "SimView") -> np.ndarray:
-        return cup_grasp_point(v) + np.array([0.0, 0.0, 0.18])
+    def grasp_rot(v: "SimView") -> np.ndarray:
+        return lying_grasp_rot(v, arm)
 
     return [
         # Turn the wrist well above the cup first: a large reorientation near the table can swing the
         # fingers into the cup before the IK catches up.
-        Move(high_above_cup, lambda v: lying_grasp_rot(v, arm), gripper=OPEN, speed=0.3, angular_speed=1.2),
-        *pick(cup_grasp_point, lambda v: lying_grasp_rot(v, arm), GRASP),
+        Move(lambda v: cup_grasp_point(v) + [0.0, 0.0, 0.18], grasp_rot, gripper=OPEN, speed=0.3,
+             angular_speed=1.2),
+        *pick(cup_grasp_point, grasp_rot, GRASP),
         Move(raised, None, speed=0.2),
         Move(raised, rot_up, speed=0.15, angular_speed=1.0, timeout=2.0),
-        Move(above_plate(0.06), rot_up, speed=0.25),
-        Move(above_plate(0.006), rot_up, speed=0.12),
+        # The cup's floor (its body origin) over the plate's centre, then just above the plate.
+        Move(carry_target(arm, body_origin("cup"), plate_top, (0.0, 0.0, 0.06)), rot_up, speed=0.25),
+        Move(carry_target(arm, body_origin("cup"), plate_top, (0.0, 0.0, 0.006)), rot_up, speed=0.12),
         Grip(OPEN, 0.5),
-        Move(back_off, None, speed=0.15),
-        Move(lambda v: v.ee_pose_base(arm)[0] + np.array([0.0, 0.0, 0.08]), None, speed=0.2),
+        # Slide the open fingers back off the cup along the gripper's axis before rising; 6 cm clears
+        # the fingertips past the cup's near side with a margin.
+        Move(ee_backward(arm, 0.06), None, speed=0.15, tol=0.015, timeout=1.0),
+        Move(ee_offset(arm, (0.0, 0.0, 0.08)), None, speed=0.2),
     ]

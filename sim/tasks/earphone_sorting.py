@@ -20,7 +20,7 @@ from sim import scene
 from sim.tasks import objects, predicates
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
 from sim.tasks.carry import body_origin, carry_target, ee_offset
-from sim.tasks.mobile_primitives import Arms, Deferred, Drive, Look, Together, WholeBodyExpert, in_view
+from sim.tasks.mobile_primitives import Arms, Deferred, Drive, Look, Together, WholeBodyExpert, base_pose2, in_view
 from sim.tasks.placement import scatter
 from sim.tasks.primitives import (
     OPEN,
@@ -169,7 +169,7 @@ class EarphoneSorting(Task):
 
     def expert(self, layout: Layout) -> WholeBodyExpert:
         p = layout.params
-        ex, ey = p["earphones"]
+        ex = p["earphones"][0]
         side_near = p["side_table"][1] - SIDE_TABLE_SIZE[1] / 2
         front_near = p["front_table"][0] - FRONT_TABLE_SIZE[0] / 2
         bx, by = p["basket"]
@@ -220,7 +220,8 @@ class EarphoneSorting(Task):
             state: dict[str, str] = {}
             return [
                 Look(at=ear_world, rate=1.2, tol=0.05, timeout=4.0),
-                Together([Drive((-0.1, 0.0, left_turn)), Look(angles=(0.0, 0.0))]),
+                # Turn on the spot towards the side table while the head looks ahead again.
+                Together([Drive(lambda v: (*base_pose2(v)[:2], left_turn)), Look(angles=(0.0, 0.0))]),
                 Drive(at_side),
                 Deferred(pick_stage),
                 Drive(backed),

@@ -17,7 +17,7 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from sim.tasks.base import SimError
+from sim.errors import SimError
 
 Vec = Sequence[float] | np.ndarray
 
@@ -307,13 +307,17 @@ def add_ring(
     rgba: str | Vec,
     *,
     segments: int = 10,
+    height: float | None = None,
     yaw: float = 0.0,
     mass: float = 0.04,
     contact: Contact = GRIPPABLE,
 ) -> mujoco.MjsBody:
-    """A flat torus made of ``segments`` capsules around the body's z axis, as one rigid body.
+    """A flat ring: ``segments`` straight pieces around the body's z axis, as one rigid body.
 
-    ``pos`` is the ring's centre; the hole's clear radius is ``major_radius - minor_radius``.
+    ``height=None`` makes the pieces capsules of radius ``minor_radius`` (a torus); a ``height`` makes
+    them upright walls ``2 * minor_radius`` thick and ``height`` tall (a polygonal collar), whose flat
+    sides a parallel gripper can pinch. ``major_radius`` reaches the corners of the pieces' centre
+    line; ``pos`` is the ring's centre.
     """
     if segments < 3:
         raise SimError(f"a ring needs at least 3 segments, got {segments}")
@@ -321,24 +325,30 @@ def add_ring(
         raise SimError(f"ring minor radius {minor_radius} must be below its major radius {major_radius}")
     body = _body(parent, name, pos, yaw, True, mass)
     rgba = color(rgba)
-    # Each capsule spans one chord; its half length reaches the neighbours so the torus has no gaps.
+    # Each piece spans one chord; walls get a little extra length to close the outer corners.
     half_chord = major_radius * np.sin(np.pi / segments)
+    apothem = major_radius * np.cos(np.pi / segments)
     for k in range(segments):
         theta = 2 * np.pi * (k + 0.5) / segments
-        centre = major_radius * np.cos(np.pi / segments) * np.array([np.cos(theta), np.sin(theta), 0.0])
+        centre = apothem * np.array([np.cos(theta), np.sin(theta), 0.0])
         tangent = theta + np.pi / 2
-        # Capsule axis (geom z) laid along the tangent: rotate z->x, then yaw to the tangent.
         qz = np.array([np.cos(tangent / 2), 0.0, 0.0, np.sin(tangent / 2)])
-        qy = np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])
-        quat = np.zeros(4)
-        mujoco.mju_mulQuat(quat, qz, qy)
-        _geom(body, f"{name}/seg{k}", mujoco.mjtGeom.mjGEOM_CAPSULE, [minor_radius, half_chord], rgba, contact,
-              pos=centre, quat=quat, mass=mass / segments)
+        if height is None:
+            # Capsule axis (geom z) laid along the tangent: rotate z->x, then yaw to the tangent.
+            qy = np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])
+            quat = np.zeros(4)
+            mujoco.mju_mulQuat(quat, qz, qy)
+            _geom(body, f"{name}/seg{k}", mujoco.mjtGeom.mjGEOM_CAPSULE, [minor_radius, half_chord], rgba, contact,
+                  pos=centre, quat=quat, mass=mass / segments)
+        else:
+            half_len = half_chord + minor_radius * np.tan(np.pi / segments)
+            _geom(body, f"{name}/seg{k}", mujoco.mjtGeom.mjGEOM_BOX, [half_len, minor_radius, height / 2], rgba,
+                  contact, pos=centre, quat=qz, mass=mass / segments)
     # Thin hoop: I_z = m R^2, I_x = I_y = m R^2 / 2.
     body.explicitinertial = True
     body.mass = float(mass)
     body.ipos = [0.0, 0.0, 0.0]
-    body.inertia = [mass * major_radius**2 / 2, mass * major_radius**2 / 2, mass * major_radius**2]
+    body.inertia = [mass * apothem**2 / 2, mass * apothem**2 / 2, mass * apothem**2]
     return body
 
 

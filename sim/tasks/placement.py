@@ -6,7 +6,7 @@ from typing import Sequence
 
 import numpy as np
 
-from sim.tasks.base import SimError
+from sim.errors import SimError
 
 
 def scatter(

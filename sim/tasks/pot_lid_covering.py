@@ -26,7 +26,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from sim.view import SimView
 
-CENTER = (float(np.mean(scene.WORKSPACE.x)), float(np.mean(scene.WORKSPACE.y)))
 POT = VesselShape(radius=0.085, height=0.09, wall=0.006, floor=0.008, segments=16)
 LID_RADIUS = 0.093
 LID_LIP = 0.01  # depth of the lip below the disc: the lid rests on it on the table
@@ -37,6 +36,11 @@ COVER_TOL = 0.015  # lid axis within this of the pot's axis
 LIFT_HEIGHT = 0.03
 # EE 5 mm above the knob's middle: the fingertips (1.4 cm beyond the EE) clear the disc.
 GRASP = PickPlaceParams(grasp_dz=0.005, hover=0.10, close_time=0.7)
+
+
+def center() -> tuple[float, float]:
+    """The middle of the shared workspace (world xy); read lazily because ``sim.scene`` imports this package."""
+    return float(np.mean(scene.WORKSPACE.x)), float(np.mean(scene.WORKSPACE.y))
 
 
 def knob_world(view: "SimView") -> np.ndarray:
@@ -63,8 +67,9 @@ class PotLidCovering(Task):
     def sample_layout(self, seed: int) -> Layout:
         rng = np.random.default_rng(seed)
         side = float(rng.choice([-1.0, 1.0]))  # which side of the pot the lid lies on
-        pot = [CENTER[0] + rng.uniform(-0.04, 0.04), CENTER[1] - side * rng.uniform(0.0, 0.06)]
-        lid = [CENTER[0] + rng.uniform(-0.05, 0.05), pot[1] + side * rng.uniform(0.22, 0.26)]
+        cx, cy = center()
+        pot = [cx + rng.uniform(-0.04, 0.04), cy - side * rng.uniform(0.0, 0.06)]
+        lid = [cx + rng.uniform(-0.05, 0.05), pot[1] + side * rng.uniform(0.22, 0.26)]
         return Layout(
             seed,
             {

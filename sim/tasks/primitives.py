@@ -26,8 +26,9 @@ from typing import TYPE_CHECKING, Callable, Iterable, Sequence, Union
 import numpy as np
 
 from sim.action_space import ARMS, EETarget, WholeBodyTarget, target_to_action
+from sim.errors import SimError
 from sim.rotations import axis_angle_to_matrix, rotation_angle
-from sim.tasks.base import Expert, SimError
+from sim.tasks.base import Expert
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.view import SimView

@@ -1,7 +1,8 @@
 """Ring Stacking: pick up a ring lying on the table and drop it over a vertical pole.
 
-The ring is a square of four capsules (one rigid body): a straight side is what a parallel gripper
-can pinch, where the fingers' flat pads would jam against a round ring's curve. Rubric (report
+The ring is a square collar of four upright walls (one rigid body): a parallel gripper's flat pads
+jam against a round ring's curve, and a thin torus lying on the table is too low to pinch below its
+middle, so the fingers would squeeze it out downwards. Rubric (report
 appendix): Grasp ring (3), move to pole (3), stack (3), retract (1).
 """
 
@@ -36,17 +37,19 @@ if TYPE_CHECKING:  # pragma: no cover
     from sim.view import SimView
 
 RING_RADIUS = 0.06  # to the corners of the square's centre line
-RING_TUBE = 0.007
+RING_WALL = 0.006  # half thickness of a wall
+RING_HALF_HEIGHT = 0.012
 RING_SIDES = 4
 APOTHEM = RING_RADIUS * np.cos(np.pi / RING_SIDES)  # ring centre to the middle of a side
-HOLE = APOTHEM - RING_TUBE  # clear half width of the hole
+HOLE = APOTHEM - RING_WALL  # clear half width of the hole
 POLE_RADIUS = 0.012
 POLE_HEIGHT = 0.08
 POLE_BASE_RADIUS = 0.05  # wider than the hole: a stacked ring rests on the base
 POLE_BASE_HEIGHT = 0.01
 RING_COLORS = ("red", "blue", "green", "orange", "purple")
 LIFT = 0.03
-GRASP = PickPlaceParams(grasp_dz=0.006, hover=0.08)
+# Fingertips ~9 mm above the table: as low as the IK's table clearance lets them, over most of the wall.
+GRASP = PickPlaceParams(grasp_dz=0.011, hover=0.08)
 
 
 def pole_top(layout: Layout) -> float:
@@ -93,8 +96,9 @@ class RingStacking(Task):
         objects.add_pole(spec.worldbody, "pole", [px, py, z], POLE_RADIUS, POLE_HEIGHT, "grey",
                          base_radius=POLE_BASE_RADIUS, base_height=POLE_BASE_HEIGHT)
         rx, ry = layout.params["ring"]
-        objects.add_ring(spec.worldbody, "ring", [rx, ry, z + RING_TUBE], RING_RADIUS, RING_TUBE,
-                         layout.params["color"], segments=RING_SIDES, yaw=layout.params["ring_yaw"], mass=0.04)
+        objects.add_ring(spec.worldbody, "ring", [rx, ry, z + RING_HALF_HEIGHT], RING_RADIUS, RING_WALL,
+                         layout.params["color"], segments=RING_SIDES, height=2 * RING_HALF_HEIGHT,
+                         yaw=layout.params["ring_yaw"], mass=0.04)
 
     def instruction(self, layout: Layout) -> Instruction:
         c = layout.params["color"]
@@ -115,7 +119,7 @@ class RingStacking(Task):
         ring = view.body_pos("ring")
         held = predicates.held_by(view, "ring") is not None
         off_axis = float(np.linalg.norm(ring[:2] - np.asarray(layout.params["pole"])))
-        if predicates.lifted(view, "ring", z + RING_TUBE, LIFT):
+        if predicates.lifted(view, "ring", z + RING_HALF_HEIGHT, LIFT):
             done.add("grasp")
         if held and off_axis < 0.025:
             done.add("move")

@@ -35,7 +35,6 @@ if TYPE_CHECKING:  # pragma: no cover
     from sim.view import SimView
 
 COLORS = ("red", "green", "blue")
-ORDINALS = ("first", "second", "third")
 CONSOLE_HALF = (0.15, 0.27)  # (depth, width) half extents of the console's top
 BUTTON_SPACING = 0.12
 BUTTON_SETBACK = 0.04  # from the console's near edge to the button row, minus the depth half

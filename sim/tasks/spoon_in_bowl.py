@@ -44,7 +44,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from sim.view import SimView
 
-CENTER = (float(np.mean(scene.WORKSPACE.x)), float(np.mean(scene.WORKSPACE.y)))
 BOWL = VesselShape(radius=0.075, height=0.05, wall=0.006, floor=0.006, segments=12)
 # The bowl slides on the table (its friction governs that pair) but the fingers' 1.5 wins the pinch.
 BOWL_CONTACT = Contact(friction=(0.4, 0.005, 0.0001))
@@ -55,6 +54,11 @@ SPOON_LIFT = 0.03
 # EE 1.5 mm above the handle's middle: fingertips (1.4 cm beyond the EE) stay 1 cm above the table.
 SPOON_GRASP = PickPlaceParams(grasp_dz=0.0015, hover=0.10, close_time=0.6)
 RIM_PINCH_DEPTH = 0.004  # EE this far below the rim top while pinching the wall
+
+
+def center() -> tuple[float, float]:
+    """The middle of the shared workspace (world xy); read lazily because ``sim.scene`` imports this package."""
+    return float(np.mean(scene.WORKSPACE.x)), float(np.mean(scene.WORKSPACE.y))
 
 
 def bowl_center(view: "SimView") -> np.ndarray:
@@ -98,10 +102,11 @@ class SpoonInBowl(Task):
     def sample_layout(self, seed: int) -> Layout:
         rng = np.random.default_rng(seed)
         side = float(rng.choice([-1.0, 1.0]))  # +1: bowl on the left, spoon on the right
-        bowl = [CENTER[0] + rng.uniform(-0.05, 0.05), CENTER[1] + side * rng.uniform(0.13, 0.18)]
-        spoon = [CENTER[0] + rng.uniform(-0.06, 0.02), CENTER[1] - side * rng.uniform(0.17, 0.21)]
+        cx, cy = center()
+        bowl = [cx + rng.uniform(-0.05, 0.05), cy + side * rng.uniform(0.13, 0.18)]
+        spoon = [cx + rng.uniform(-0.06, 0.02), cy - side * rng.uniform(0.17, 0.21)]
         # The head points roughly towards the table's centre, as if the spoon had been put down beside a bowl.
-        toward = float(np.arctan2(CENTER[1] - spoon[1], CENTER[0] - spoon[0]))
+        toward = float(np.arctan2(cy - spoon[1], cx - spoon[0]))
         return Layout(
             seed,
             {
@@ -122,7 +127,7 @@ class SpoonInBowl(Task):
                    quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)], contact=BOWL_CONTACT, priority=1,
                    inner_rgba=(0.95, 0.9, 0.8, 1.0))
         sx, sy = layout.params["spoon"]
-        # ``pos`` is the handle's centre: shift the body so the handle (not the head) is at the sampled spot.
+        # The sampled spot is the handle's centre (the body origin), where the fingers will close.
         add_spoon(spec.worldbody, "spoon", [sx, sy, z], "wood", yaw=layout.params["spoon_yaw"],
                   handle_half=HANDLE_HALF, head_half=HEAD_HALF)
 
@@ -150,7 +155,7 @@ class SpoonInBowl(Task):
             done.add("bowl")
         bowl = bowl_center(view)
         upright = view.body_rot("bowl")[2, 2] > np.cos(np.deg2rad(15.0))
-        if upright and np.linalg.norm(bowl[:2] - np.asarray(CENTER)) < CENTER_TOL:
+        if upright and np.linalg.norm(bowl[:2] - np.asarray(center())) < CENTER_TOL:
             done.add("move")
         if predicates.lifted(view, "spoon", z, SPOON_LIFT):
             done.add("spoon")
@@ -166,12 +171,11 @@ class SpoonInBowl(Task):
         def plan(view: "SimView"):
             frames = arm_frames(view)
             bowl_b = view.to_base(bowl_center(view))
-            spoon_b = view.to_base(view.body_pos("spoon"))
             bowl_arm, _ = best_arm(frames, [bowl_b])
             spoon_arm = next(a for a in frames if a != bowl_arm)
             return [
                 (bowl_arm, drag_bowl_segments(view, frames[bowl_arm])),
-                {bowl_arm: [Home()], spoon_arm: pick_spoon_segments(view, frames[spoon_arm], spoon_b)},
+                {bowl_arm: [Home()], spoon_arm: pick_spoon_segments(frames[spoon_arm])},
                 (spoon_arm, drop_spoon_segments(spoon_arm)),
                 home_both(),
             ]
@@ -211,7 +215,7 @@ def rim_grasp(view: "SimView", frame: ArmFrame) -> tuple[np.ndarray, float]:
 def drag_bowl_segments(view: "SimView", frame: ArmFrame) -> list[Segment]:
     point, yaw = rim_grasp(view, frame)
     rot = top_down_rot(yaw)
-    goal = base_point(view, [CENTER[0], CENTER[1], scene.TABLE_HEIGHT])
+    goal = base_point(view, [*center(), scene.TABLE_HEIGHT])
     shift = goal - base_point(view, bowl_center(view))
     shift[2] = 0.0
     return [
@@ -224,7 +228,7 @@ def drag_bowl_segments(view: "SimView", frame: ArmFrame) -> list[Segment]:
     ]
 
 
-def pick_spoon_segments(view: "SimView", frame: ArmFrame, spoon_b: np.ndarray) -> list[Segment]:
+def pick_spoon_segments(frame: ArmFrame) -> list[Segment]:
     def handle_centre(v: "SimView") -> np.ndarray:
         return base_point(v, v.body_pos("spoon") + [0.0, 0.0, HANDLE_HALF[2]])
 

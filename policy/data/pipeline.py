@@ -1,0 +1,327 @@
+"""The training data pipeline: LeRobot sources -> indexed, filtered, power-sampled draws -> model samples.
+
+:class:`TrainingSet` indexes every source once: it builds each episode's absolute trajectory,
+computes the normalisation statistics of the training set (q01/q99 of the chunk-relative action
+targets over valid DoFs and frames, of the absolute targets the stationary filter compares, and of
+each source's proprioception), drops stationary frames (the drawable frames; chunks still span
+every recorded frame), groups episodes by (source, task) and sizes each group's share of the epoch
+with power sampling (p = 0.5) and an optional cap.
+
+:class:`WallDataset` streams :class:`policy.sequence.Sample` objects from that plan: per draw, a
+multimodal bridge sample with probability ``multimodal_ratio`` (0.1: the report's 9:1 mix), else an
+action sample — chunk targets normalised, discrete action codes from the action tokenizer, the
+instruction drawn per step (goal or a paraphrase vs the step-level sub-instruction covering the
+frame) and proprioception handed to the sequence builder, which drops / perturbs it in training.
+Every random choice of a draw comes from a generator seeded by (seed, epoch, draw position), so
+samples are reproducible for any number of DataLoader workers and after resuming the sampler.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policy.config import WallOSSConfig
+from policy.data.bridge import BridgeGenerator
+from policy.data.chunks import Trajectory, absolute_actions, action_chunk
+from policy.data.normalize import NormStats, compute_stats, normalize, save_stats, unnormalize
+from policy.data.sampling import EpisodeFrames, TrajectorySampler, power_sampling_counts
+from policy.data.seeding import loader_generator, worker_init_fn
+from policy.data.source import LeRobotSource
+from policy.data.stationary import DEFAULT_THRESHOLD, filter_stationary
+from policy.errors import PolicyError
+
+ACTION_STATS = "action"
+ABSOLUTE_STATS = "action.absolute"  # what the stationary filter compares; kept for reference
+STATS_FILE = "norm_stats.json"
+
+
+def state_stats_key(source: str) -> str:
+    return f"observation.state/{source}"
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    horizon: int | None = None  # frames per chunk; None = one second at each source's fps
+    multimodal_ratio: float = 0.1  # share of multimodal draws (action : multimodal = 9 : 1)
+    power: float = 0.5  # w_i = n_i ** power
+    group_cap: int | None = None  # most draws one (source, task) group may take per epoch
+    epoch_trajectories: int | None = None  # N draws per epoch; None = number of trajectories
+    goal_probability: float = 0.5  # goal-level (or paraphrase) vs step-level instruction
+    stationary_threshold: float | None = DEFAULT_THRESHOLD  # None disables the filter
+    stats_max_anchors: int = 4096  # chunk anchors per episode used for the action statistics
+    seed: int = 0
+    train: bool = True  # proprio dropout/noise and random instruction choice
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.multimodal_ratio <= 1.0 or not 0.0 <= self.goal_probability <= 1.0:
+            raise PolicyError("multimodal_ratio and goal_probability must lie in [0, 1]")
+        if self.horizon is not None and self.horizon < 1:
+            raise PolicyError(f"horizon must be >= 1 or None, got {self.horizon}")
+
+
+@dataclass(frozen=True)
+class EpisodeRef:
+    source: int  # index into TrainingSet.sources
+    episode: int  # episode position within that source
+
+
+class TrainingSet:
+    """The indexed training set; see the module docstring."""
+
+    def __init__(
+        self,
+        sources: Sequence[LeRobotSource],
+        model_config: WallOSSConfig,
+        config: PipelineConfig = PipelineConfig(),
+        stats: dict[str, NormStats] | None = None,
+    ) -> None:
+        if not sources:
+            raise PolicyError("a training set needs at least one source")
+        names = [s.name for s in sources]
+        if len(set(names)) != len(names):
+            raise PolicyError(f"source names must be unique, got {names}")
+        self.sources = list(sources)
+        self.model_config = model_config
+        self.config = config
+        self.episodes = [EpisodeRef(i, e) for i, s in enumerate(self.sources) for e in range(len(s.episodes))]
+        self.stats = dict(stats) if stats is not None else self._compute_stats()
+        self._check_stats()
+        self.kept, self.stationary = self._filter_stationary()
+        self.groups = self._groups()
+        sizes = {g: len(eps) for g, eps in self.groups.items()}
+        total = config.epoch_trajectories if config.epoch_trajectories is not None else len(self.episodes)
+        self.counts = power_sampling_counts(sizes, total, config.power, config.group_cap)
+
+    # -- access ----------------------------------------------------------------------------------
+
+    def source_of(self, episode: int) -> tuple[LeRobotSource, int]:
+        ref = self.episodes[episode]
+        return self.sources[ref.source], ref.episode
+
+    def trajectory(self, episode: int) -> Trajectory:
+        src, e = self.source_of(episode)
+        return src.trajectory(e)
+
+    def horizon(self, source: LeRobotSource) -> int:
+        """One second of frames at the source's rate (or the configured horizon), within the model's."""
+        h = self.config.horizon if self.config.horizon is not None else source.fps
+        return max(2, min(h, self.model_config.action.horizon))
+
+    def chunk(self, episode: int, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Raw (H, 26) chunk-relative targets, (H,) validity and (26,) DoF mask of one frame."""
+        src, e = self.source_of(episode)
+        traj = src.trajectory(e)
+        chunk, valid = action_chunk(traj, frame, self.horizon(src))
+        return chunk, valid, traj.dof_mask
+
+    def normalized_chunk(self, episode: int, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        chunk, valid, mask = self.chunk(episode, frame)
+        return normalize(chunk, self.stats[ACTION_STATS]).astype(np.float32), valid, mask
+
+    def normalized_state(self, episode: int, frame: int) -> np.ndarray:
+        src, e = self.source_of(episode)
+        return normalize(src.state(e)[frame], self.stats[state_stats_key(src.name)]).astype(np.float32)
+
+    def denormalize(self, chunk: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        """Model output (..., H, 26) in normalised units -> chunk-relative targets in robot units."""
+        return unnormalize(chunk, self.stats[ACTION_STATS])
+
+    # -- statistics --------------------------------------------------------------------------------
+
+    def _compute_stats(self) -> dict[str, NormStats]:
+        rng = np.random.default_rng(self.config.seed)
+        chunks, valids, absolute, absolute_valid = [], [], [], []
+        for i in range(len(self.episodes)):
+            src, e = self.source_of(i)
+            traj = src.trajectory(e)
+            n = len(traj)
+            anchors = np.arange(n) if n <= self.config.stats_max_anchors else np.sort(
+                rng.choice(n, self.config.stats_max_anchors, replace=False))
+            for t in anchors:
+                c, v = action_chunk(traj, int(t), self.horizon(src))
+                chunks.append(c)
+                valids.append(v[:, None] & traj.dof_mask[None])
+            absolute.append(absolute_actions(traj))
+            absolute_valid.append(np.broadcast_to(traj.dof_mask, (n, traj.dof_mask.size)))
+        stats = {
+            ACTION_STATS: compute_stats(np.concatenate(chunks), np.concatenate(valids)),
+            ABSOLUTE_STATS: compute_stats(np.concatenate(absolute), np.concatenate(absolute_valid)),
+        }
+        for src in self.sources:
+            states = [src.state(e) for e in range(len(src.episodes))]
+            stats[state_stats_key(src.name)] = compute_stats(states)
+        return stats
+
+    def _check_stats(self) -> None:
+        need = [ACTION_STATS, ABSOLUTE_STATS] + [state_stats_key(s.name) for s in self.sources]
+        missing = [k for k in need if k not in self.stats]
+        if missing:
+            raise PolicyError(f"normalisation stats lack {missing}; they hold {sorted(self.stats)}")
+
+    def save_stats(self, directory: str | Path) -> Path:
+        """Write the statistics as ``norm_stats.json`` in ``directory`` (beside the checkpoint)."""
+        path = Path(directory) / STATS_FILE
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_stats(self.stats, path)
+        return path
+
+    # -- filtering and grouping -------------------------------------------------------------------
+
+    def _filter_stationary(self) -> tuple[list[np.ndarray], dict[str, dict[str, int]]]:
+        kept, report = [], {s.name: {"episodes": 0, "frames": 0, "dropped": 0} for s in self.sources}
+        for i in range(len(self.episodes)):
+            src, _ = self.source_of(i)
+            traj = self.trajectory(i)
+            if self.config.stationary_threshold is None:
+                frames = np.arange(len(traj), dtype=np.int64)
+            else:
+                frames = filter_stationary(absolute_actions(traj), self.stats[ABSOLUTE_STATS],
+                                           self.config.stationary_threshold).kept
+            kept.append(frames)
+            row = report[src.name]
+            row["episodes"] += 1
+            row["frames"] += len(traj)
+            row["dropped"] += len(traj) - len(frames)
+        return kept, report
+
+    def _groups(self) -> dict[tuple[str, str], list[EpisodeFrames]]:
+        groups: dict[tuple[str, str], list[EpisodeFrames]] = {}
+        for i, ref in enumerate(self.episodes):
+            src = self.sources[ref.source]
+            key = (src.name, src.episodes[ref.episode].group_task)
+            groups.setdefault(key, []).append(EpisodeFrames(i, self.kept[i]))
+        return groups
+
+    def sampler(self, rank: int = 0, world_size: int = 1) -> TrajectorySampler:
+        return TrajectorySampler(self.groups, self.counts, self.config.seed, rank, world_size)
+
+    def summary(self) -> dict:
+        """JSON-able report: frames each source lost to the stationary filter, and per-group draws."""
+        return {
+            "stationary": self.stationary,
+            "groups": [
+                {"source": s, "task": t, "trajectories": len(self.groups[(s, t)]), "draws": self.counts[(s, t)]}
+                for (s, t) in self.groups
+            ],
+            "config": asdict(self.config),
+        }
+
+    # -- instructions -------------------------------------------------------------------------------
+
+    def instruction(self, episode: int, frame: int, rng: np.random.Generator) -> str:
+        """Goal-level (the instruction or one of its paraphrases) or the step-level sub-instruction."""
+        src, e = self.source_of(episode)
+        info = src.episodes[e]
+        ann = info.annotation
+        goal = [ann.instruction, *ann.paraphrases] if ann is not None else [info.task]
+        step = [s.text for s in ann.segments if s.start <= frame < s.end] if ann is not None else []
+        if not self.config.train:
+            return goal[0]
+        if step and rng.random() >= self.config.goal_probability:
+            return step[0]
+        return goal[int(rng.integers(len(goal)))]
+
+
+class WallDataset(torch.utils.data.IterableDataset):
+    """Endless stream of model samples from a :class:`TrainingSet` (see the module docstring).
+
+    Draws are sharded over ranks by the sampler and over DataLoader workers by position.
+    """
+
+    def __init__(
+        self,
+        training_set: TrainingSet,
+        builder,  # policy.sequence.SequenceBuilder
+        tokenizer=None,  # policy.tokenizer.ActionTokenizer; None = no discrete action tokens
+        bridge: BridgeGenerator | None = None,
+        rank: int = 0,
+        world_size: int = 1,
+        tokenizer_state: bool = False,  # pass the normalised state to the tokenizer's encode
+    ) -> None:
+        super().__init__()
+        self.set = training_set
+        self.builder = builder
+        self.tokenizer = tokenizer
+        self.bridge = bridge
+        self.sampler = training_set.sampler(rank, world_size)
+        self.tokenizer_state = tokenizer_state
+        self.fallbacks = 0  # multimodal draws served as action samples (no sim scene for the episode)
+
+    def draw_rng(self, epoch: int, position: int) -> np.random.Generator:
+        return np.random.default_rng([self.set.config.seed, self.sampler.rank, epoch, position])
+
+    def kind(self, rng: np.random.Generator) -> str:
+        """The first decision of every draw: "multimodal" with probability multimodal_ratio, else "action"."""
+        return "multimodal" if rng.random() < self.set.config.multimodal_ratio else "action"
+
+    def __iter__(self):
+        info = torch.utils.data.get_worker_info()
+        workers, worker = (1, 0) if info is None else (info.num_workers, info.id)
+        while True:
+            epoch = self.sampler.epoch
+            for position, draw in enumerate(self.sampler):
+                if position % workers == worker:
+                    yield self.sample(draw.episode, draw.frame, self.draw_rng(epoch, position))
+
+    def sample(self, episode: int, frame: int, rng: np.random.Generator):
+        kind = self.kind(rng)
+        src, e = self.set.source_of(episode)
+        if kind == "multimodal":
+            if self.bridge is not None and _has_scene(src, e):
+                return self.multimodal_sample(episode, frame, rng)
+            self.fallbacks += 1
+        return self.action_sample(episode, frame, rng)
+
+    def action_codes(self, chunk: np.ndarray, mask: np.ndarray, state: np.ndarray | None) -> np.ndarray | None:
+        if self.tokenizer is None:
+            return None
+        st = torch.from_numpy(state[None]) if (self.tokenizer_state and state is not None) else None
+        codes = self.tokenizer.encode(torch.from_numpy(chunk[None]), torch.from_numpy(mask[None]), st)
+        return codes[0].cpu().numpy()
+
+    def action_sample(self, episode: int, frame: int, rng: np.random.Generator):
+        src, e = self.set.source_of(episode)
+        chunk, valid, mask = self.set.normalized_chunk(episode, frame)
+        state = self.set.normalized_state(episode, frame)
+        return self.builder.action_sample(
+            images=src.images(e, frame),
+            instruction=self.set.instruction(episode, frame, rng),
+            state=state,
+            actions=chunk[valid],  # padding is at the end: the builder marks the rest invalid
+            dof_mask=mask,
+            action_codes=self.action_codes(chunk, mask, state),
+            train=self.set.config.train,
+            rng=rng,
+            embodiment=src.mapping.embodiment,
+        )
+
+    def multimodal_sample(self, episode: int, frame: int, rng: np.random.Generator):
+        src, e = self.set.source_of(episode)
+        qa = self.bridge.generate(src, e, frame, rng)
+        image = src.images(e, frame)[qa.view]
+        return self.builder.multimodal_sample({qa.view: image}, qa.question, qa.answer, src.mapping.embodiment)
+
+
+def _has_scene(source: LeRobotSource, episode: int) -> bool:
+    ann = source.episodes[episode].annotation
+    from collection.features import PHYSICS_STATE
+
+    return ann is not None and ann.seed is not None and PHYSICS_STATE in source.dataset.meta.features
+
+
+def make_loader(dataset: WallDataset, batch_size: int, num_workers: int = 0, seed: int = 0, rank: int = 0,
+                epoch: int = 0) -> torch.utils.data.DataLoader:
+    """A DataLoader over ``dataset`` whose workers are seeded per (seed, rank, worker, epoch)."""
+    return torch.utils.data.DataLoader(
+        dataset,
+        batch_size=batch_size,
+        num_workers=num_workers,
+        collate_fn=dataset.builder.collate,
+        worker_init_fn=worker_init_fn(seed, rank, epoch),
+        generator=loader_generator(seed, rank),
+    )

@@ -81,7 +81,8 @@ def main() -> None:
           + ", ".join(f"{k} {v:.4f}" for k, v in last.items()))
     by_depth = reconstruction_error_by_depth(rvq, val["actions"], val["dof_mask"], val["state"])
     for d, err in enumerate(by_depth, 1):
-        print(f"  RVQ depth {d}: held-out MSE {err:.5f} ({err / signal:.1%} of signal), {d * config.num_queries} tokens")
+        tokens = d * config.num_queries
+        print(f"  RVQ depth {d}: held-out MSE {err:.5f} ({err / signal:.1%} of signal), {tokens} tokens")
     print(f"  RVQ tokens per chunk: {rvq.num_tokens}; vocab {rvq.vocab_size}; {timings(rvq, val, True)}")
 
     t0 = time.perf_counter()
@@ -95,7 +96,8 @@ def main() -> None:
     budget = FASTTokenizer.fit(train["actions"], train["dof_mask"], vocab_size=args.fast_vocab,
                                scale=args.fast_scale, max_tokens=rvq.num_tokens)
     err_budget = reconstruction_error(budget, val["actions"], val["dof_mask"])
-    print(f"FAST cut to the RVQ's {rvq.num_tokens} tokens: held-out MSE {err_budget:.5f} ({err_budget / signal:.1%} of signal)")
+    print(f"FAST cut to the RVQ's {rvq.num_tokens} tokens: held-out MSE {err_budget:.5f} "
+          f"({err_budget / signal:.1%} of signal)")
 
 
 if __name__ == "__main__":

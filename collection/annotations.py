@@ -233,6 +233,8 @@ class Annotations:
 
     def update(self, episode_index: int, **changes) -> EpisodeAnnotation:
         """Replace some fields of one episode's annotation (e.g. ``tags=...``, ``rubric_overrides=...``)."""
+        if "episode_index" in changes:
+            raise CollectionError("an annotation's episode_index is fixed by the dataset; it cannot be changed")
         ann = replace(self.get(episode_index), **changes)
         self.set(ann)
         return ann

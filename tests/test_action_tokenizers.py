@@ -315,5 +315,9 @@ def test_train_entry_point_reports_error_by_depth(data, tmp_path, capsys):
     report = json.loads((out / "train_report.json").read_text())
     assert len(report["recon_mse_by_depth"]) == 3 and len(report["history"]) == 5
     assert load_action_tokenizer(out).config.num_levels == 3
+    assert train_main(["--data", str(tmp_path / "chunks.npz"), "--out", str(tmp_path / "fast"),
+                       "--tokenizer", "fast", "--vocab-size", "512"]) == 0
+    assert "FAST" in capsys.readouterr().out
+    assert isinstance(load_action_tokenizer(tmp_path / "fast"), FASTTokenizer)
     assert train_main(["--data", str(tmp_path / "missing.npz"), "--out", str(out)]) == 2
     assert ".npz" in capsys.readouterr().err

@@ -20,8 +20,8 @@ from sim import scene
 from sim.env import make_env
 from sim.rotations import axis_angle_to_matrix, matrix_to_quat
 from sim.rubric import RubricTracker
-from sim.tasks.base import get_task
-from sim.tasks.mobile_primitives import head_angles_to, in_view, project
+from sim.tasks.base import SimError, get_task
+from sim.tasks.mobile_primitives import Lift, Look, WholeBodyExpert, head_angles_to, in_view, project
 
 TASKS = ("cup_grasping", "pot_lid_covering", "spoon_in_bowl", "seq_button_press", "earphone_sorting")
 REPORT_POINTS = {
@@ -264,6 +264,14 @@ def test_buttons_expert_with_a_frozen_body_scores_nothing():
         action[20:26] = 0.0  # base still, lift down, head centred
         env.step(action)
     assert env.rubric.progress == 0.0
+
+
+def test_mobile_stages_reject_bad_targets():
+    env = _env("earphone_sorting")
+    bad = [Look(), Look(angles=(0.0, 0.0), at=(1.0, 0.0, 1.0)), Lift(0.5)]
+    for stage in bad:
+        with pytest.raises(SimError):
+            WholeBodyExpert(lambda view, s=stage: [s]).act(env.view)
 
 
 # --- experts -----------------------------------------------------------------------------------------

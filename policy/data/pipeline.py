@@ -19,7 +19,7 @@ samples are reproducible for any number of DataLoader workers and after resuming
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +54,10 @@ class PipelineConfig:
     goal_probability: float = 0.5  # goal-level (or paraphrase) vs step-level instruction
     stationary_threshold: float | None = DEFAULT_THRESHOLD  # None disables the filter
     stats_max_anchors: int = 4096  # chunk anchors per episode used for the action statistics
+    # Smallest q01..q99 range of an action dimension. A DoF that never moves still jitters by float32
+    # rounding (~1e-7 after the relative <-> absolute round trip); without a floor that noise would
+    # be stretched to the whole [-1, 1] range and read as motion by the stationary filter.
+    min_stats_range: float = 1e-3
     seed: int = 0
     train: bool = True  # proprio dropout/noise and random instruction choice
 
@@ -148,9 +152,10 @@ class TrainingSet:
                 valids.append(v[:, None] & traj.dof_mask[None])
             absolute.append(absolute_actions(traj))
             absolute_valid.append(np.broadcast_to(traj.dof_mask, (n, traj.dof_mask.size)))
+        floor = self.config.min_stats_range
         stats = {
-            ACTION_STATS: compute_stats(np.concatenate(chunks), np.concatenate(valids)),
-            ABSOLUTE_STATS: compute_stats(np.concatenate(absolute), np.concatenate(absolute_valid)),
+            ACTION_STATS: widen(compute_stats(np.concatenate(chunks), np.concatenate(valids)), floor),
+            ABSOLUTE_STATS: widen(compute_stats(np.concatenate(absolute), np.concatenate(absolute_valid)), floor),
         }
         for src in self.sources:
             states = [src.state(e) for e in range(len(src.episodes))]
@@ -225,6 +230,16 @@ class TrainingSet:
         if step and rng.random() >= self.config.goal_probability:
             return step[0]
         return goal[int(rng.integers(len(goal)))]
+
+
+def widen(stats: NormStats, min_range: float) -> NormStats:
+    """Stats whose valid dimensions span at least ``min_range`` (narrower ones grow about their middle)."""
+    lo, hi = np.array(stats.q01), np.array(stats.q99)
+    narrow = np.array(stats.valid) & (hi - lo < min_range)
+    mid = (lo + hi) / 2.0
+    lo = np.where(narrow, mid - min_range / 2.0, lo)
+    hi = np.where(narrow, mid + min_range / 2.0, hi)
+    return replace(stats, q01=tuple(float(v) for v in lo), q99=tuple(float(v) for v in hi))
 
 
 class WallDataset(torch.utils.data.IterableDataset):

@@ -66,7 +66,8 @@ def check_chunk(actions: Any, dof_mask: Any) -> tuple[torch.Tensor, torch.Tensor
         raise PolicyError(f"action chunks need a horizon of at least 2 frames, got H={actions.shape[1]}")
     if dof_mask.shape != (actions.shape[0], ACTION_DIM):
         raise PolicyError(
-            f"dof_mask must have shape (B, {ACTION_DIM}) = {(actions.shape[0], ACTION_DIM)}, got {tuple(dof_mask.shape)}"
+            f"dof_mask must have shape (B, {ACTION_DIM}) = {(actions.shape[0], ACTION_DIM)}, "
+            f"got {tuple(dof_mask.shape)}"
         )
     if not torch.isfinite(actions).all():
         raise PolicyError("actions contain NaN or inf")

@@ -40,5 +40,7 @@ def make_action_tokenizer(name: str, **cfg: Any) -> ActionTokenizer:
 def load_action_tokenizer(directory: str | os.PathLike[str]) -> ActionTokenizer:
     kind = read_meta(directory)["kind"]
     if kind not in LOADERS:
-        raise PolicyError(f"{str(directory)!r} holds an unknown tokenizer kind {kind!r}; valid kinds: {sorted(LOADERS)}")
+        raise PolicyError(
+            f"{str(directory)!r} holds an unknown tokenizer kind {kind!r}; valid kinds: {sorted(LOADERS)}"
+        )
     return LOADERS[kind](directory)

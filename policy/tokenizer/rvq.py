@@ -21,6 +21,7 @@ class RVQOutput:
     quantized: torch.Tensor  # (..., D) sum of the used levels, straight-through to the input
     codes: torch.Tensor  # (..., L) int64 per-level code indices in [0, K)
     commit_loss: torch.Tensor  # scalar
+    perplexity: torch.Tensor  # (L,) exp(entropy) of each level's code histogram in this batch
 
 
 def nearest_code(x: torch.Tensor, embed: torch.Tensor) -> torch.Tensor:
@@ -56,7 +57,8 @@ class ResidualVQ(nn.Module):
     ) -> None:
         super().__init__()
         self.num_levels, self.codebook_size, self.dim = num_levels, codebook_size, dim
-        self.decay, self.dead_code_threshold, self.kmeans_iters, self.eps = decay, dead_code_threshold, kmeans_iters, eps
+        self.decay, self.dead_code_threshold = decay, dead_code_threshold
+        self.kmeans_iters, self.eps = kmeans_iters, eps
         self.register_buffer("embed", torch.zeros(num_levels, codebook_size, dim))  # (L, K, D)
         self.register_buffer("embed_avg", torch.zeros(num_levels, codebook_size, dim))  # (L, K, D)
         self.register_buffer("cluster_size", torch.zeros(num_levels, codebook_size))  # (L, K) EMA usage
@@ -87,11 +89,18 @@ class ResidualVQ(nn.Module):
             residual = residual - q.detach()
             codes.append(idx)
         quantized = flat + (total - flat).detach()  # straight-through: identity gradient to z
+        stacked = torch.stack(codes, -1)  # (N, L)
         return RVQOutput(
             quantized=quantized.reshape(z.shape),
-            codes=torch.stack(codes, -1).reshape(*z.shape[:-1], self.num_levels),
+            codes=stacked.reshape(*z.shape[:-1], self.num_levels),
             commit_loss=commit,
+            perplexity=self._perplexity(stacked),
         )
+
+    def _perplexity(self, codes: torch.Tensor) -> torch.Tensor:
+        counts = torch.stack([torch.bincount(c, minlength=self.codebook_size) for c in codes.t()]).float()  # (L, K)
+        p = counts / counts.sum(1, keepdim=True).clamp_min(1.0)
+        return torch.exp(-(p * torch.log(p.clamp_min(1e-12))).sum(1))
 
     def lookup(self, codes: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
         """Sum the code vectors of (..., L) indices; entries where ``valid`` is False contribute zero."""
@@ -136,8 +145,3 @@ class ResidualVQ(nn.Module):
         self.embed[level, dead] = picks
         self.embed_avg[level, dead] = picks
         self.cluster_size[level, dead] = 1.0
-
-    @torch.no_grad()
-    def usage(self) -> torch.Tensor:
-        """(L,) fraction of each level's codes whose EMA usage is above the dead threshold."""
-        return (self.cluster_size > self.dead_code_threshold).float().mean(1)

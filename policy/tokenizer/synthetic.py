@@ -26,7 +26,8 @@ def smooth_chunks(
     num_freqs: int = 3,
     seed: int = 0,
 ) -> dict[str, np.ndarray]:
-    """``actions`` (n, H, 26) float32, ``dof_mask`` (n, 26) bool, ``state`` (n, S), ``visual`` (n, V), ``next_obs`` (n, S)."""
+    """Arrays ``actions`` (n, H, 26) float32, ``dof_mask`` (n, 26) bool, ``state`` (n, S),
+    ``visual`` (n, V) and ``next_obs`` (n, S)."""
     rng = np.random.default_rng(seed)
     # The generative maps are fixed by the seed's first draws, shared by every chunk of the set.
     mix = rng.normal(size=(latent_dim, ACTION_DIM, num_freqs, 2)) / np.sqrt(latent_dim)

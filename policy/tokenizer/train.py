@@ -36,10 +36,10 @@ from policy.tokenizer.training import train_rvq
 from policy.tokenizer.vision_aligned import make_config
 
 NPZ_KEYS = ("actions", "dof_mask", "state", "visual", "next_obs")
+Arrays = dict[str, np.ndarray]
 
 
-# ----------------------------------------------------------------- command line
-def load_npz(path: str | Path) -> dict[str, np.ndarray]:
+def load_npz(path: str | Path) -> Arrays:
     """Read the documented arrays from an .npz (no pickled objects allowed)."""
     path = Path(path)
     if path.suffix != ".npz" or not path.is_file():
@@ -54,7 +54,9 @@ def load_npz(path: str | Path) -> dict[str, np.ndarray]:
     return arrays
 
 
-def split(arrays: dict[str, np.ndarray], val_frac: float, seed: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+def split(arrays: Arrays, val_frac: float, seed: int) -> tuple[Arrays, Arrays]:
+    if not 0.0 < val_frac < 1.0:
+        raise PolicyError(f"--val-frac must be in (0, 1), got {val_frac}")
     n = arrays["actions"].shape[0]
     if n < 2:
         raise PolicyError(f"need at least 2 chunks to hold one out, got {n}")
@@ -84,7 +86,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _train_rvq_cli(args: argparse.Namespace, train: dict[str, np.ndarray], val: dict[str, np.ndarray]) -> dict[str, Any]:
+def _train_rvq_cli(args: argparse.Namespace, train: Arrays, val: Arrays) -> dict[str, Any]:
     overrides = {k: v for k, v in (("num_levels", args.levels), ("codebook_size", args.codebook_size)) if v is not None}
     dims = {"state_dim": train["state"].shape[1] if "state" in train else 0,
             "visual_dim": train["visual"].shape[1] if "visual" in train else 0,
@@ -100,7 +102,7 @@ def _train_rvq_cli(args: argparse.Namespace, train: dict[str, np.ndarray], val: 
     return {"recon_mse_by_depth": by_depth, "history": history}
 
 
-def _fit_fast_cli(args: argparse.Namespace, train: dict[str, np.ndarray], val: dict[str, np.ndarray]) -> dict[str, Any]:
+def _fit_fast_cli(args: argparse.Namespace, train: Arrays, val: Arrays) -> dict[str, Any]:
     tok = FASTTokenizer.fit(train["actions"], train["dof_mask"], vocab_size=args.vocab_size, scale=args.scale)
     tok.save(args.out)
     err = reconstruction_error(tok, val["actions"], val["dof_mask"])

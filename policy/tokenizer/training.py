@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
 import torch
 from tqdm.auto import tqdm
 
@@ -71,7 +70,9 @@ def train_rvq(
     ``tokenizer`` to continue training an existing one. The config's data sizes (horizon,
     state/visual/next dims) are taken from the arrays unless ``config`` is given.
     """
-    actions, mask = check_chunk(chunks, np.ones((len(chunks), ACTION_DIM), bool) if dof_mask is None else dof_mask)
+    actions = as_tensor(chunks, torch.float32, "chunks")
+    all_active = torch.ones(actions.shape[0] if actions.ndim else 0, ACTION_DIM, dtype=torch.bool)
+    actions, mask = check_chunk(actions, all_active if dof_mask is None else dof_mask)
     n = actions.shape[0]
     state, visual, nxt = (_optional(states, "states", n), _optional(visual_feats, "visual_feats", n),
                           _optional(next_obs, "next_obs", n))
@@ -102,8 +103,8 @@ def train_rvq(
         num_levels = None
         if cfg.quantizer_dropout > 0 and torch.rand((), generator=gen).item() < cfg.quantizer_dropout:
             num_levels = int(torch.randint(1, cfg.num_levels + 1, (), generator=gen))
-        pick = lambda t: None if t is None else t[idx].to(device)  # noqa: E731
-        terms = tokenizer.losses(pick(actions), pick(mask), pick(state), pick(visual), pick(nxt), num_levels)
+        batch = [None if t is None else t[idx].to(device) for t in (actions, mask, state, visual, nxt)]
+        terms = tokenizer.losses(*batch, num_levels=num_levels)
         for group in opt.param_groups:
             group["lr"] = _lr_at(step, steps, lr, warmup=min(100, steps // 10 + 1))
         opt.zero_grad(set_to_none=True)
@@ -111,9 +112,8 @@ def train_rvq(
         torch.nn.utils.clip_grad_norm_(tokenizer.parameters(), 1.0)
         opt.step()
         record = {k: float(v.detach()) for k, v in terms.items()}
-        record["usage"] = float(tokenizer.rvq.usage().mean())
         history.append(record)
         if progress and step % 10 == 0:
-            bar.set_postfix(recon=f"{record['recon']:.4f}", usage=f"{record['usage']:.2f}")
+            bar.set_postfix(recon=f"{record['recon']:.4f}", perplexity=f"{record['perplexity']:.1f}")
     bar.close()
     return tokenizer.eval(), history

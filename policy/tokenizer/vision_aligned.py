@@ -196,7 +196,9 @@ class RVQActionTokenizer(nn.Module):
         actions, dof_mask = check_chunk(actions, dof_mask)
         out_device = actions.device
         with eval_mode(self):
-            codes = self(actions.to(self.device), dof_mask.to(self.device), state).quant.codes  # (B, Q, L)
+            obs = self.embed_state(state, actions.shape[0])
+            latent = self.encode_latent(actions.to(self.device), dof_mask.to(self.device), obs)
+            codes = self.rvq(latent).codes  # (B, Q, L)
         return self.flatten_codes(codes).to(out_device)
 
     @torch.no_grad()
@@ -301,7 +303,11 @@ class RVQActionTokenizer(nn.Module):
         next_obs: torch.Tensor | None = None,
         num_levels: int | None = None,
     ) -> dict[str, torch.Tensor]:
-        """Every objective of §2.1.2 that the inputs allow, and their weighted ``total``."""
+        """Every objective of §2.1.2 that the inputs allow, their weighted ``total``, and ``perplexity``.
+
+        ``perplexity`` is a diagnostic, not a loss: the mean over levels of exp(entropy) of the
+        batch's code histogram (``codebook_size`` means every code is used equally).
+        """
         cfg = self.config
         out = self(actions, dof_mask, state, num_levels)
         target = actions * dof_mask[:, None, :].to(actions.dtype)
@@ -324,6 +330,7 @@ class RVQActionTokenizer(nn.Module):
             terms["next"] = next_frame_loss(pred, (next_obs - self.next_mean) / self.next_std)
             weights["next"] = cfg.w_next
         terms["total"] = sum(weights[k] * terms[k] for k in weights)
+        terms["perplexity"] = out.quant.perplexity.mean().detach()
         return terms
 
     # ----------------------------------------------------------------- persistence

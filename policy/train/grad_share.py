@@ -24,16 +24,14 @@ from collections.abc import Mapping
 import torch
 from torch import nn
 
+from policy.model.hf_loading import is_action_key
+
 TERMS = ("flow", "act_ce", "mm_ce")
 
 
-def is_action_expert(name: str) -> bool:
-    """Same split as ``policy.params.param_counts``: the Action expert's layers, final norm and head."""
-    return ".action_expert." in name or name.startswith(("action_head.", "model.language_model.action_norm."))
-
-
 def vl_expert_params(model: nn.Module) -> list[torch.Tensor]:
-    return [p for name, p in model.named_parameters() if p.requires_grad and not is_action_expert(name)]
+    """Everything but the Action expert's layers, final norm and head (the Qwen2.5-VL part)."""
+    return [p for name, p in model.named_parameters() if p.requires_grad and not is_action_key(name)]
 
 
 def term_weights(loss_config) -> dict[str, float]:

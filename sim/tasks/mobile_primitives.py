@@ -72,11 +72,11 @@ def in_view(view: "SimView", camera: str, point_world: Sequence[float], extent: 
 
 
 def head_angles_to(view: "SimView", point_world: Sequence[float], camera: str = "head") -> np.ndarray:
-    """(2,) pan, tilt that centre a world point in the head camera (one Newton step from the current pose).
+    """(2,) pan, tilt that centre a world point in the head camera, corrected from the current view.
 
-    The camera sits a few centimetres off the pan/tilt axes, so the angles are found from the
-    current projection error rather than from the axes' geometry: pan moves the image along u, tilt
-    along v, each at roughly one radian per ``1/tan(fovy/2)`` of normalised image coordinate.
+    The camera sits a few centimetres off the pan/tilt axes, so instead of solving the head's
+    geometry this turns pan and tilt by the point's angular offset from the optical axis; re-aimed
+    every tick (as :class:`Look` does) it converges on the point.
     """
     pan, tilt = (float(a) for a in view.head_angles())
     p = camera_ray(view, camera, point_world)
@@ -204,9 +204,12 @@ class Look(Stage):
     tol: float = 0.02
     timeout: float = 5.0
 
-    def tick(self, view: "SimView", state: BodyState) -> bool:
+    def start(self, view: "SimView", state: BodyState) -> None:
+        super().start(view, state)
         if (self.angles is None) == (self.at is None):
             raise SimError("Look needs exactly one of angles= or at=")
+
+    def tick(self, view: "SimView", state: BodyState) -> bool:
         if self.at is not None:
             point = self.at(view) if callable(self.at) else np.asarray(self.at, dtype=float)
             goal = head_angles_to(view, point)

@@ -1,0 +1,108 @@
+"""Command line of training: ``wall-studio train …`` and ``python -m policy.train …`` (also under torchrun).
+
+Every option defaults to None here so that ``--resume`` can tell what the user actually gave (a
+given value that would change the saved run is refused) from what the config's defaults fill in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from typing import Any
+
+from policy.errors import PolicyError
+from policy.train.config import TrainConfig
+
+# argparse dest -> TrainConfig field, for the options whose names differ
+_RENAMES = {"dataset": "datasets"}
+
+
+def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    from policy.config import WallOSSConfig
+
+    p.add_argument("--dataset", action="append", metavar="DIR", help="LeRobot dataset folder (repeat for several)")
+    p.add_argument("--out", required=True, metavar="RUN_DIR", help="run folder: checkpoints/, metrics.jsonl, latest")
+    p.add_argument("--preset", choices=WallOSSConfig.presets(), help="model preset (default wall-oss-0.5)")
+    p.add_argument("--steps", type=int, help="optimizer steps in total (default 1000)")
+    p.add_argument("--resume", action="store_true", help="continue RUN_DIR from its latest checkpoint")
+    p.add_argument("--save-every", type=int, help="checkpoint every K steps (default 500; always at the end)")
+    p.add_argument("--init", metavar="CHECKPOINT_OR_QWEN_DIR", help="start from a WallOSS checkpoint or Qwen2.5-VL folder")
+    p.add_argument("--lr", type=float, help="peak learning rate of AdamW and Muon (default 5e-5)")
+    p.add_argument("--batch-size", type=int, help="samples per step and process (default 8)")
+    p.add_argument("--warmup-steps", type=int, help="linear warm-up steps (default 10%% of the steps, at most 100)")
+    p.add_argument("--seed", type=int, help="seed of data order, noise and init (default 0)")
+    p.add_argument("--flow-only", action="store_const", const=True, help="ablation: drop the action-token CE")
+    p.add_argument("--stop-gradient", action="store_const", const=True,
+                   help="ablation: the flow loss does not reach the VL expert")
+    p.add_argument("--tokenizer", help="rvq | fast (fitted on the data) or a saved tokenizer folder (default rvq)")
+    p.add_argument("--tokenizer-steps", type=int, help="RVQ tokenizer training steps (default 500)")
+    p.add_argument("--loss", choices=("action", "velocity"), help="flow loss space (default action)")
+    p.add_argument("--mm-ratio", type=float, help="multimodal share of the draws (default 0.1: 9:1)")
+    p.add_argument("--log-every", type=int, help="metrics line every K steps (default 1)")
+    p.add_argument("--grad-share-every", type=int, help="gradient-share analysis every K steps (default 50; 0 off)")
+    p.add_argument("--device", help="auto | cpu | cuda (default auto)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def given_options(args: argparse.Namespace) -> dict[str, Any]:
+    """TrainConfig fields the user set explicitly."""
+    skip = {"resume", "no_progress", "func", "command"}
+    out: dict[str, Any] = {}
+    for key, value in vars(args).items():
+        if key in skip or value is None:
+            continue
+        name = _RENAMES.get(key, key)
+        out[name] = tuple(value) if name == "datasets" else value
+    return out
+
+
+def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, dict[str, Any]]:
+    given = given_options(args)
+    if args.resume and "datasets" not in given:
+        # Resume needs only --out: the saved config supplies the rest.
+        from policy.train import checkpoint
+
+        found = checkpoint.latest_checkpoint(given["out"])
+        if found is None:
+            raise PolicyError(f"--resume: {given['out']} has no checkpoint yet; give --dataset to start it")
+        saved = checkpoint.open_checkpoint(found).meta["train_config"]
+        return TrainConfig.from_dict({**saved, "out": given["out"]}), given
+    if "datasets" not in given:
+        raise PolicyError("give at least one --dataset DIR")
+    return TrainConfig(**given), given
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    from policy.train.trainer import train
+
+    config, given = config_from_args(args)
+    summary = train(config, resume=args.resume, given=given, progress=not args.no_progress)
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(json.dumps(summary, indent=2))
+    return 0
+
+
+def add_train_parser(sub) -> argparse.ArgumentParser:
+    """``wall-studio train``: for app/cli.py's subparsers."""
+    p = sub.add_parser("train", help="fine-tune Wall-OSS on recorded datasets (also under torchrun)")
+    add_train_arguments(p)
+    p.set_defaults(func=run_from_args)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+    parser = add_train_arguments(argparse.ArgumentParser(prog="python -m policy.train", description=__doc__))
+    args = parser.parse_args(argv)
+    try:
+        return run_from_args(args)
+    except PolicyError as exc:
+        print(f"train: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

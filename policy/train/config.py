@@ -1,0 +1,103 @@
+"""The run configuration of ``wall-studio train`` / ``python -m policy.train``: plain frozen data.
+
+It is stored in every checkpoint's ``trainer.json``; ``--resume`` reloads it and refuses CLI values
+that would change the run (anything but the fields in ``RESUME_MAY_CHANGE``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from policy.config import FlowConfig, WallOSSConfig
+from policy.errors import PolicyError
+
+TOKENIZER_KINDS = ("rvq", "fast")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    datasets: tuple[str, ...]
+    out: str
+    preset: str = "wall-oss-0.5"
+    steps: int = 1000
+    save_every: int = 500
+    init: str | None = None  # a WallOSS / training checkpoint folder or a Qwen2.5-VL folder
+    lr: float = 5e-5  # peak LR of AdamW, and of Muon (match_rms_adamw scaling), report fine-tuning value
+    batch_size: int = 8  # per process
+    warmup_steps: int | None = None  # None: 10% of the steps, at most 100
+    weight_decay: float = 0.01
+    max_grad_norm: float = 1.0
+    seed: int = 0
+    flow_only: bool = False  # ablation: no action-token CE
+    stop_gradient: bool = False  # ablation: flow loss does not reach the VL expert
+    tokenizer: str = "rvq"  # "rvq" | "fast" (fitted on the data) or a saved tokenizer folder
+    tokenizer_steps: int = 500  # RVQ training steps when fitting one
+    loss: str = "action"  # "action" (Action-Space Supervision) | "velocity"
+    mm_ratio: float = 0.1  # multimodal share of the draws (the report's 9:1)
+    log_every: int = 1
+    grad_share_every: int = 50  # 0: off
+    device: str = "auto"
+
+    RESUME_MAY_CHANGE: ClassVar[tuple[str, ...]] = ("save_every", "log_every", "grad_share_every", "device")
+
+    def __post_init__(self) -> None:
+        if not self.datasets:
+            raise PolicyError("training needs at least one dataset (--dataset DIR)")
+        if self.preset not in WallOSSConfig.presets():
+            raise PolicyError(f"unknown preset {self.preset!r}; presets: {', '.join(WallOSSConfig.presets())}")
+        if self.loss not in FlowConfig.LOSSES:
+            raise PolicyError(f"unknown loss {self.loss!r}; choices: {', '.join(FlowConfig.LOSSES)}")
+        positive = {"steps": self.steps, "save_every": self.save_every, "batch_size": self.batch_size,
+                    "log_every": self.log_every, "tokenizer_steps": self.tokenizer_steps}
+        bad = [f"{k}={v}" for k, v in positive.items() if v < 1]
+        if bad or self.lr <= 0 or self.max_grad_norm <= 0 or self.grad_share_every < 0:
+            raise PolicyError(f"need positive steps/save_every/batch_size/log_every/tokenizer_steps, lr and "
+                              f"max_grad_norm, and grad_share_every >= 0; got {', '.join(bad) or 'a bad lr/clip'}")
+        if not 0.0 <= self.mm_ratio <= 1.0:
+            raise PolicyError(f"mm_ratio must lie in [0, 1], got {self.mm_ratio}")
+        if self.warmup_steps is not None and not 0 <= self.warmup_steps <= self.steps:
+            raise PolicyError(f"warmup_steps must lie in [0, steps={self.steps}], got {self.warmup_steps}")
+        if self.flow_only and self.stop_gradient:
+            raise PolicyError("--flow-only and --stop-gradient are separate ablations; pick one")
+
+    @property
+    def warmup(self) -> int:
+        return self.warmup_steps if self.warmup_steps is not None else min(100, self.steps // 10)
+
+    @property
+    def strategy(self) -> str:
+        """The report's co-training strategy name (§5.1)."""
+        return "flow-only" if self.flow_only else "stop-gradient" if self.stop_gradient else "co-training"
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise PolicyError(f"unknown train-config keys {unknown}; keys: {', '.join(sorted(names))}")
+        return cls(**{**data, "datasets": tuple(data["datasets"])})
+
+    def resumed_with(self, given: dict[str, Any]) -> TrainConfig:
+        """This (saved) config with the CLI's explicitly given values, which must not change the run."""
+        clash = {k: (getattr(self, k), v) for k, v in given.items()
+                 if k not in self.RESUME_MAY_CHANGE and k != "out" and _norm(getattr(self, k)) != _norm(v)}
+        if clash:
+            detail = ", ".join(f"{k}: saved {a!r}, given {b!r}" for k, (a, b) in clash.items())
+            raise PolicyError(f"--resume continues the saved run; these options differ from it: {detail}")
+        return dataclasses.replace(self, **{k: v for k, v in given.items() if k in self.RESUME_MAY_CHANGE})
+
+    def model_config(self, base: WallOSSConfig) -> WallOSSConfig:
+        """``base`` with this run's loss and ablation switches."""
+        return base.replace(
+            flow=dataclasses.replace(base.flow, loss=self.loss),
+            loss=dataclasses.replace(base.loss, flow_only=self.flow_only, stop_gradient=self.stop_gradient),
+        )
+
+
+def _norm(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list) else value

@@ -1,0 +1,313 @@
+"""Data pipeline (issue #5): LeRobot sources -> chunk targets, stats, filtering, sampling, bridge samples."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import sim
+from collection import EpisodeAnnotation, Recorder, RubricMark, Segment
+from collection.from_env import observe, schema_from_env
+from policy.config import WallOSSConfig
+from policy.data.bridge import BridgeGenerator, body_geoms, model_image_size, project, scene_objects, segmentation
+from policy.data.chunks import action_chunk, chunk_to_absolute
+from policy.data.mapping import SourceMapping, wall_studio_mapping
+from policy.data.normalize import load_stats, normalize, unnormalize
+from policy.data.pipeline import ACTION_STATS, PipelineConfig, TrainingSet, WallDataset, make_loader
+from policy.data.source import LeRobotSource
+from policy.errors import PolicyError
+from policy.grounding import parse_groundings
+from policy.sequence import SequenceBuilder
+from sim import action_space as A
+from sim.rotations import axis_angle_to_matrix
+
+FPS = 10
+SEED = 3
+PAUSE = (8, 14)  # frames of episode 0 during which the commanded target holds still
+
+
+def _targets(env, n: int, pause: tuple[int, int] | None) -> list[A.WholeBodyTarget]:
+    """Absolute targets: the left EE moves forward/up and turns (holding still in ``pause``); right holds."""
+    start = {arm: env.view.ee_pose_base(arm) for arm in A.ARMS}
+    out, step = [], 0
+    for k in range(n):
+        if pause is None or not pause[0] <= k < pause[1]:
+            step += 1
+        lp, lr = start["left"]
+        rot = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), 0.02 * step) @ lr
+        out.append(A.WholeBodyTarget(
+            arms={"left": A.EETarget(lp + np.array([0.006, 0.0, 0.004]) * step, rot, 1.0),
+                  "right": A.EETarget(start["right"][0], start["right"][1], 0.8)},
+            base_vel=np.zeros(3), lift=0.0, head=np.zeros(2)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def ours(tmp_path_factory):
+    """Two recorded episodes (24 frames with a pause, and a 7-frame one) + the targets they commanded."""
+    root = tmp_path_factory.mktemp("datasets") / "ours"
+    env = sim.make_env("aloha", "block_sorting", seed=SEED, fps=FPS, image_size=(64, 64))
+    commanded = []
+    with Recorder(root, schema_from_env(env), vcodec="h264", write_mcap=False) as rec:
+        for n, pause in ((24, PAUSE), (7, None)):
+            env.reset()
+            rec.start_episode(env.instruction.goal)
+            targets = _targets(env, n, pause)
+            for target in targets:
+                obs = observe(env)
+                cur = {arm: env.view.ee_pose_base(arm) for arm in A.ARMS}
+                action = A.target_to_action(target, cur, env.robot.dof_mask).astype(np.float32)
+                env.step(action)
+                obs.action, obs.joint_targets = action, env.joint_targets()
+                rec.add_frame(obs)
+            half = n // 2
+            steps = env.instruction.steps
+            rec.save_episode(EpisodeAnnotation(
+                task="block_sorting", robot="aloha", source="teleop", instruction=env.instruction.goal, seed=SEED,
+                paraphrases=env.instruction.paraphrases,
+                segments=(Segment(steps[0], 0, half), Segment(steps[1], half, n)),
+                rubric=(RubricMark("place_0", 2.0, half, half / FPS),), num_frames=n))
+            commanded.append(targets)
+    env.close()
+    return root, commanded
+
+
+@pytest.fixture(scope="module")
+def foreign(tmp_path_factory):
+    """Someone else's LeRobot dataset: other key names, absolute EE poses with Euler angles, gripper in metres."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("datasets") / "other_lab"
+    names = [f"{a}_{c}" for a in ("l", "r") for c in ("x", "y", "z", "roll", "pitch", "yaw", "grip")]
+    feats = {
+        "observation.images.top": {"dtype": "image", "shape": (32, 32, 3), "names": ["height", "width", "channels"]},
+        "observation.eef": {"dtype": "float32", "shape": (14,), "names": names},
+        "action": {"dtype": "float32", "shape": (14,), "names": names},
+    }
+    ds = LeRobotDataset.create("lab/other", fps=5, features=feats, root=root, robot_type="other", use_videos=False)
+    rng = np.random.default_rng(0)
+    poses = []
+    for _ in range(2):
+        t = np.arange(9)[:, None]
+        pose = np.concatenate([0.3 + 0.01 * t, 0.1 + 0.0 * t, 0.2 + 0.005 * t, 0.05 * t, -0.03 * t, 2.9 + 0.1 * t,
+                               0.04 + 0.0 * t], axis=1)  # yaw crosses +-pi: continuous in 6D, not in Euler
+        pose = np.concatenate([pose, pose + [0, -0.2, 0, 0, 0, 0, 0]], axis=1).astype(np.float32)  # (9, 14)
+        act = np.roll(pose, -1, axis=0)
+        act[-1] = pose[-1]
+        for k in range(len(pose)):
+            ds.add_frame({"observation.images.top": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+                          "observation.eef": pose[k], "action": act[k], "task": "stack the cups"})
+        ds.save_episode()
+        poses.append((pose, act))
+    ds.finalize()
+    return root, poses
+
+
+FOREIGN_MAPPING = {
+    "name": "other_lab",
+    "action_kind": "absolute_ee",
+    "cameras": {"head": "observation.images.top"},
+    "state_key": "observation.eef",
+    "arms": {
+        arm: {"state": {"key": "observation.eef", "pos": o, "rot": o + 3, "rotation": "euler:xyz"},
+              "action": {"key": "action", "pos": o, "rot": o + 3, "rotation": "euler:xyz", "gripper": o + 6,
+                         "gripper_range": [0.0, 0.08]}}
+        for arm, o in (("left", 0), ("right", 7))
+    },
+}
+
+
+@pytest.fixture(scope="module")
+def config():
+    return WallOSSConfig.preset("debug")
+
+
+@pytest.fixture(scope="module")
+def source(ours):
+    return LeRobotSource(ours[0], wall_studio_mapping("ours"))
+
+
+@pytest.fixture(scope="module")
+def training_set(source, config):
+    return TrainingSet([source], config, PipelineConfig(seed=1))
+
+
+def test_chunk_targets_match_commanded_absolute_targets(source, ours):
+    _, commanded = ours
+    h = FPS
+    for ep, targets in enumerate(commanded):
+        traj = source.trajectory(ep)
+        n = len(targets)
+        assert len(traj) == n
+        for t in (0, n // 2, n - 1):
+            chunk, valid = action_chunk(traj, t, h)
+            assert valid.tolist() == [t + k < n for k in range(h)]
+            pos, rot = chunk_to_absolute(chunk, traj.ee_pos[t], traj.ee_rot[t])
+            for k in np.flatnonzero(valid):
+                want = targets[t + k].arms
+                for i, arm in enumerate(A.ARMS):
+                    np.testing.assert_allclose(pos[k, i], want[arm].pos, atol=2e-5)
+                    np.testing.assert_allclose(rot[k, i], want[arm].rot, atol=2e-5)
+                assert chunk[k, A.LEFT_GRIP] == pytest.approx(1.0) and chunk[k, A.RIGHT_GRIP] == pytest.approx(0.8)
+            if not valid.all():  # padding repeats the last target
+                np.testing.assert_allclose(chunk[~valid], np.repeat(chunk[valid][-1:], (~valid).sum(), 0))
+            assert np.all(chunk[:, ~traj.dof_mask] == 0)  # aloha: base, lift, head masked
+
+
+def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):
+    chunk, valid, mask = training_set.chunk(0, 3)
+    z = normalize(chunk, training_set.stats[ACTION_STATS], clip=False)
+    assert np.all(z[:, ~mask] == 0)
+    back = training_set.denormalize(z)
+    np.testing.assert_allclose(back[:, mask], chunk[:, mask], atol=1e-9)
+    path = training_set.save_stats(tmp_path)
+    loaded = load_stats(path)
+    assert loaded == training_set.stats
+    again = TrainingSet(training_set.sources, training_set.model_config, training_set.config, stats=loaded)
+    np.testing.assert_array_equal(again.normalized_chunk(0, 3)[0], training_set.normalized_chunk(0, 3)[0])
+    np.testing.assert_allclose(unnormalize(again.normalized_chunk(0, 3)[0], loaded[ACTION_STATS])[valid][:, mask],
+                               np.clip(chunk, *np.array([loaded[ACTION_STATS].q01, loaded[ACTION_STATS].q99]))[valid][:, mask],
+                               atol=1e-5)
+
+
+def test_stationary_filter_drops_the_pause(training_set):
+    report = training_set.summary()
+    dropped = report["stationary"]["ours"]["dropped"]
+    assert report["stationary"]["ours"]["frames"] == 31
+    kept0 = set(training_set.kept[0].tolist())
+    # The target holds from frame PAUSE[0] - 1 to PAUSE[1] - 1: those repeats go, motion frames stay.
+    assert not kept0 & set(range(PAUSE[0], PAUSE[1]))
+    assert set(range(PAUSE[1], 24)) <= kept0 and set(range(0, PAUSE[0])) <= kept0
+    assert dropped == PAUSE[1] - PAUSE[0]
+    assert len(training_set.kept[1]) == 7
+
+
+def test_power_sampling_groups_and_counts(source, foreign, config):
+    other = LeRobotSource(foreign[0], SourceMapping.from_json(FOREIGN_MAPPING))
+    ts = TrainingSet([source, other], config, PipelineConfig(epoch_trajectories=10, group_cap=6))
+    assert ts.counts == {("ours", "block_sorting"): 5, ("other_lab", "stack the cups"): 5}  # sqrt(2) each
+    rows = {(g["source"], g["task"]): g for g in ts.summary()["groups"]}
+    assert rows[("ours", "block_sorting")]["trajectories"] == 2 and rows[("ours", "block_sorting")]["draws"] == 5
+    draws = list(ts.sampler())
+    assert len(draws) == 10
+    assert all(d.frame in set(ts.kept[d.episode].tolist()) for d in draws)
+
+
+def test_action_samples_collate_with_codes_and_instructions(training_set, config):
+    from policy.tokenizer import make_action_tokenizer
+
+    chunks = np.stack([training_set.normalized_chunk(e, t)[0] for e in (0, 1) for t in range(0, 7)])
+    masks = np.stack([training_set.chunk(0, 0)[2]] * len(chunks))
+    fast = make_action_tokenizer("fast", actions=chunks, dof_mask=masks, vocab_size=256, scale=4.0)
+    config = config.with_action_tokenizer(fast)
+    data = WallDataset(training_set, SequenceBuilder(config), tokenizer=fast)
+    rng = np.random.default_rng(0)
+    sample = data.action_sample(0, 20, rng)
+    h = training_set.horizon(training_set.sources[0])
+    assert sample.action_mask.sum() == 4 and h == FPS  # 24 frames: 20..23 valid, the rest padding
+    expected_codes = fast.encode(torch.from_numpy(training_set.normalized_chunk(0, 20)[0][None]),
+                                 torch.from_numpy(masks[:1]))[0]
+    ar = sample.input_ids[sample.token_types == 3] - config.action_token_offset
+    assert ar.tolist() == [c for c in expected_codes.tolist() if c >= 0] and len(ar) > 0
+    np.testing.assert_allclose(sample.actions[:4], training_set.normalized_chunk(0, 20)[0][:4])
+    batch = SequenceBuilder.collate(data.builder, [sample, data.action_sample(1, 0, rng)])
+    assert batch.actions.shape == (2, config.action.horizon, 26) and batch.action_mask.sum() == 4 + 7
+
+    instructions = {training_set.instruction(0, 2, np.random.default_rng(i)) for i in range(60)}
+    ann = training_set.sources[0].episodes[0].annotation
+    assert ann.segments[0].text in instructions and ann.instruction in instructions
+    assert set(ann.paraphrases) <= instructions and ann.segments[1].text not in instructions
+
+
+def test_bridge_point_lies_on_the_object(source, config):
+    gen = BridgeGenerator(config)
+    env = gen.env_at(source, 0, 5)
+    hits = 0
+    for camera in env.robot.cameras:
+        seg = segmentation(env, camera)
+        image = env.render(camera)
+        for obj in scene_objects(env.model):
+            p = gen.visible_pixel(env, obj, camera, seg)
+            if p is None:
+                continue
+            col, row = np.floor(p).astype(int)
+            assert seg[row, col] in body_geoms(env.model, obj.body)
+            rgba = env.model.geom_rgba[body_geoms(env.model, obj.body)[0]]
+            hue = np.argmax(rgba[:3])
+            assert np.argmax(image[row, col]) == hue  # shaded, but the dominant channel is the object's
+            uv, _ = project(env.data.xpos[obj.body][None], env.model, env.data, camera, 64, 64)
+            hits += np.allclose(uv[0], p)  # the projected centre itself, when it is not occluded
+    assert hits >= 5
+    qas = gen.candidates(source, 0, 5, "head")
+    kinds = {q.kind for q in qas}
+    assert {"point", "box", "next_step", "progress", "which_object"} <= kinds
+    mh, mw = model_image_size(64, 64, config)
+    for q in qas:
+        for g in parse_groundings(q.answer):
+            xs, ys = g.coords[0::2], g.coords[1::2]
+            assert all(0 <= x <= mw for x in xs) and all(0 <= y <= mh for y in ys)
+    late = {q.kind: q.answer for q in gen.candidates(source, 0, 20, "head")}
+    assert "20%" in late["progress"] and late["next_step"] == source.episodes[0].annotation.segments[1].text
+    gen.close()
+
+
+def test_multimodal_mix_is_nine_to_one(training_set, config):
+    data = WallDataset(training_set, SequenceBuilder(config), bridge=BridgeGenerator(config))
+    kinds = [data.kind(data.draw_rng(0, i)) for i in range(4000)]
+    share = kinds.count("multimodal") / len(kinds)
+    assert abs(share - 0.1) < 0.015
+    per_epoch = len(data.sampler)
+    it = iter(data)
+    for i in range(12):  # the stream runs epoch after epoch; each draw's kind comes from (epoch, position)
+        sample = next(it)
+        expected = data.kind(data.draw_rng(i // per_epoch, i % per_epoch))
+        assert (expected == "multimodal") == (not sample.action_mask.any())
+    epoch = next(e for e in range(1000) if data.kind(data.draw_rng(e, 0)) == "multimodal")
+    draw = next(iter(training_set.sampler()))
+    sample = data.sample(draw.episode, draw.frame, data.draw_rng(epoch, 0))
+    assert not sample.action_mask.any() and (sample.labels != -100).any()
+    assert data.fallbacks == 0
+
+
+def test_loader_with_worker_seeding(training_set, config):
+    loader = make_loader(WallDataset(training_set, SequenceBuilder(config)), batch_size=2, seed=5)
+    batch = next(iter(loader))
+    assert batch.batch_size == 2 and batch.pixel_values.shape[0] > 0
+
+
+def test_foreign_dataset_maps_euler_absolute_poses(foreign, tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    path = tmp_path / "mapping.json"
+    path.write_text(json.dumps(FOREIGN_MAPPING))
+    src = LeRobotSource(foreign[0], SourceMapping.load(path))
+    pose, act = foreign[1][0]
+    traj = src.trajectory(0)
+    assert traj.dof_mask.tolist() == [True] * 20 + [False] * 6
+    chunk, valid = action_chunk(traj, 2, 5)
+    assert valid.all()
+    for k in range(5):
+        for i, (arm, o) in enumerate((("left", 0), ("right", 7))):
+            pos_s, rot_s, grip_i = A.ARM_SLICES[arm]
+            np.testing.assert_allclose(chunk[k, pos_s], act[2 + k, o:o + 3] - pose[2, o:o + 3], atol=1e-6)
+            r_t = Rotation.from_euler("xyz", act[2 + k, o + 3:o + 6].astype(np.float64)).as_matrix()
+            r_c = Rotation.from_euler("xyz", pose[2, o + 3:o + 6].astype(np.float64)).as_matrix()
+            np.testing.assert_allclose(chunk[k, rot_s], np.concatenate([(r_t @ r_c.T)[:, 0], (r_t @ r_c.T)[:, 1]]),
+                                       atol=1e-6)
+            assert chunk[k, grip_i] == pytest.approx(0.5)  # 0.04 m of an 0.08 m stroke
+    assert np.all(np.abs(np.diff(chunk[:, 3:9], axis=0)) < 0.2)  # continuous through the yaw wrap
+    assert src.images(0, 0)["head"].shape == (32, 32, 3)
+
+
+def test_bad_mappings_name_the_problem(foreign):
+    bad = dict(FOREIGN_MAPPING, cameras={"head": "observation.images.side"})
+    with pytest.raises(PolicyError, match="observation.images.top"):
+        LeRobotSource(foreign[0], SourceMapping.from_json(bad))
+    with pytest.raises(PolicyError, match="euler"):
+        SourceMapping.from_json({**FOREIGN_MAPPING, "arms": {"left": {"state": {
+            "key": "observation.eef", "pos": 0, "rot": 3, "rotation": "euler"}}}})
+    with pytest.raises(PolicyError, match="valid"):
+        SourceMapping.from_json({**FOREIGN_MAPPING, "colour": 1})

@@ -15,8 +15,26 @@ from policy.model import LoadReport, WallOSS
 from policy.params import make_optimizers, param_counts, param_groups
 from policy.sequence import Sample, SequenceBuilder
 from policy.text_tokenizer import load_text_tokenizer
+from policy.tokenizer import (
+    ActionTokenizer,
+    FASTTokenizer,
+    RVQActionTokenizer,
+    RVQConfig,
+    load_action_tokenizer,
+    make_action_tokenizer,
+    reconstruction_error_by_depth,
+    train_rvq,
+)
 
 __all__ = [
+    "ActionTokenizer",
+    "FASTTokenizer",
+    "RVQActionTokenizer",
+    "RVQConfig",
+    "load_action_tokenizer",
+    "make_action_tokenizer",
+    "reconstruction_error_by_depth",
+    "train_rvq",
     "IGNORE_INDEX",
     "ActionExpertConfig",
     "Batch",

@@ -24,7 +24,7 @@ def synthetic_stats(mask: np.ndarray) -> dict[str, NormStats]:
         pos, rot, grip = A.ARM_SLICES[arm]
         lo[pos], hi[pos] = -0.02, 0.02
         lo[rot], hi[rot] = A.IDENTITY_ROT6D - 0.05, A.IDENTITY_ROT6D + 0.05
-        lo[grip], hi[grip] = 0.0, 1.0
+        lo[grip], hi[grip] = 0.4, 0.6  # narrow: an untrained model's chunks stay in range
     lo[A.BASE_VEL], hi[A.BASE_VEL] = -0.1, 0.1
     lo[A.LIFT], hi[A.LIFT] = 0.0, 0.1
     lo[A.HEAD], hi[A.HEAD] = -0.2, 0.2
@@ -35,10 +35,16 @@ def synthetic_stats(mask: np.ndarray) -> dict[str, NormStats]:
 
 
 def write_debug_run(run_dir: Path, mask: np.ndarray, step: int = 5, seed: int = 0,
-                    cameras: tuple[str, ...] | None = None) -> Path:
-    """RUN_DIR/latest -> checkpoints/step_N/{model/, norm_stats.json, trainer.json}; returns the run dir."""
+                    cameras: tuple[str, ...] | None = None, nan_output: bool = False) -> Path:
+    """RUN_DIR/latest -> checkpoints/step_N/{model/, norm_stats.json, trainer.json}; returns the run dir.
+
+    ``nan_output`` stores a NaN velocity-head bias, so the real model predicts NaN chunks.
+    """
     torch.manual_seed(seed)
     model = WallOSS(WallOSSConfig.preset("debug"))
+    if nan_output:
+        with torch.no_grad():
+            model.action_head.out_proj.bias.fill_(float("nan"))
     ckpt = run_dir / "checkpoints" / f"step_{step:06d}"
     model.save_pretrained(ckpt / "model")
     save_stats(synthetic_stats(mask), ckpt / "norm_stats.json")

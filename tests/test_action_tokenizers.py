@@ -11,6 +11,7 @@ import torch
 from policy.errors import PolicyError
 from policy.tokenizer import (
     PAD,
+    ActionTokenizer,
     FASTTokenizer,
     ResidualVQ,
     RVQActionTokenizer,
@@ -185,7 +186,8 @@ def test_rvq_save_load_round_trip(trained, data, tmp_path):
     tok.save(tmp_path / "rvq")
     assert sorted(p.name for p in (tmp_path / "rvq").iterdir()) == ["model.safetensors", "tokenizer.json"]
     loaded = load_action_tokenizer(tmp_path / "rvq")
-    assert isinstance(loaded, RVQActionTokenizer) and loaded.config == tok.config
+    assert isinstance(loaded, RVQActionTokenizer) and isinstance(loaded, ActionTokenizer)
+    assert loaded.config == tok.config
     args = (val["actions"][:16], val["dof_mask"][:16], val["state"][:16])
     codes = tok.encode(*args)
     assert torch.equal(codes, loaded.encode(*args))
@@ -273,6 +275,7 @@ def test_fast_save_load_round_trip(fast, data, tmp_path):
     fast.save(tmp_path / "fast")
     assert sorted(p.name for p in (tmp_path / "fast").iterdir()) == ["bpe.json", "tokenizer.json"]
     loaded = load_action_tokenizer(tmp_path / "fast")
+    assert isinstance(loaded, FASTTokenizer) and isinstance(loaded, ActionTokenizer)
     codes = fast.encode(d["actions"], d["dof_mask"])
     assert torch.equal(codes, loaded.encode(d["actions"], d["dof_mask"]))
     assert loaded.vocab_size == fast.vocab_size and loaded.num_tokens == fast.num_tokens

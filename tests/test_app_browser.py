@@ -14,9 +14,11 @@ import time
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+import numpy as np
 import pytest
 
 CHROMIUM = "/usr/bin/chromium"
+VIEWPORT = (1000, 700)
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update"]
 
 pytestmark = pytest.mark.skipif(shutil.which(CHROMIUM) is None, reason="needs Debian chromium (apt-get install chromium)")
@@ -26,6 +28,41 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _project(camera, point: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Pixel of a world point in the browser's view (pinhole with viser's vertical fov)."""
+    pos, look, up = (np.asarray(v, dtype=float) for v in (camera.position, camera.look_at, camera.up_direction))
+    fwd = (look - pos) / np.linalg.norm(look - pos)
+    right = np.cross(fwd, up)
+    right /= np.linalg.norm(right)
+    cam_up = np.cross(right, fwd)
+    v = point - pos
+    t = np.tan(camera.fov / 2)
+    x, y, z = v @ right, v @ cam_up, v @ fwd
+    return np.array([(x / (z * t * width / height) + 1) / 2 * width, (1 - y / (z * t)) / 2 * height])
+
+
+def _drag_gizmo(page, view, arm: str, width: int, height: int) -> int:
+    """Drag ``arm``'s gizmo along its longest-looking arrow; returns how many on_update events arrived."""
+    from app.panels.teleop import GIZMO_SCALE
+    from app.teleop import quat_to_mat
+
+    g = view.teleop.gizmos[arm]
+    centre, rot = np.array(g.position), quat_to_mat(g.wxyz)
+    c_px = _project(view.client.camera, centre, width, height)
+    arrows = [_project(view.client.camera, centre + 0.75 * GIZMO_SCALE * rot[:, k], width, height) - c_px for k in range(3)]
+    arrow = max(arrows, key=np.linalg.norm)
+    start, step = c_px + arrow, 5 * arrow / np.linalg.norm(arrow)
+    before = view.teleop.gizmo_events
+    page.mouse.move(*start)
+    page.mouse.down()
+    for k in range(1, 9):
+        page.mouse.move(*(start + k * step))
+        time.sleep(0.1)
+    page.mouse.up()
+    time.sleep(1.0)
+    return view.teleop.gizmo_events - before
 
 
 def _wait(predicate, timeout: float, what: str) -> None:
@@ -57,7 +94,7 @@ def test_record_from_the_browser(app, tmp_path):
     assert app.url.startswith("http://127.0.0.1:")
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page = browser.new_page(viewport={"width": 1000, "height": 700})
+        page = browser.new_page(viewport={"width": VIEWPORT[0], "height": VIEWPORT[1]})
         page.goto(app.url)
         page.wait_for_selector("canvas", timeout=60_000)
         take = page.get_by_role("button", name="Take control")
@@ -67,6 +104,18 @@ def test_record_from_the_browser(app, tmp_path):
         _wait(lambda: studio.lock.holder is not None, 30, "the operator lock")
         (client_id,) = app.views
         assert studio.lock.holder == client_id
+
+        # viser #734: transform controls stop firing on_update after a first drag in some versions.
+        # Drag the left gizmo several times; every drag after the first one that registered must register too.
+        view = app.views[client_id]
+        _wait(lambda: view.teleop.gizmos["left"].visible, 30, "the operator's gizmos")
+        time.sleep(2.0)
+        before = studio.command.snapshot().arms["left"].pos.copy()
+        events = [_drag_gizmo(page, view, "left", *VIEWPORT) for _ in range(3)]
+        first = next((i for i, n in enumerate(events) if n > 0), None)
+        assert first is not None and first < 2, f"no drag reached the gizmo: {events}"
+        assert all(n > 0 for n in events[first:]), f"on_update stopped firing after a drag (viser #734): {events}"
+        assert np.linalg.norm(studio.command.snapshot().arms["left"].pos - before) > 0.02  # the EE target moved
 
         page.get_by_role("button", name="Start recording").click(timeout=60_000)
         _wait(lambda: studio.recording_status().recording, 30, "recording to start")

@@ -12,8 +12,8 @@ import sim
 from collection import EpisodeAnnotation, Recorder, RubricMark, Segment
 from collection.from_env import observe, schema_from_env
 from policy.config import WallOSSConfig
-from policy.data.bridge import BridgeGenerator, body_geoms, model_image_size, project, scene_objects, segmentation
-from policy.data.chunks import action_chunk, chunk_to_absolute
+from policy.data.bridge import BridgeGenerator, body_geoms, model_image_size, project, scene_objects
+from policy.data.chunks import action_chunk, chunk_to_absolute, frame_actions
 from policy.data.mapping import SourceMapping, wall_studio_mapping
 from policy.data.normalize import load_stats, normalize, unnormalize
 from policy.data.pipeline import ACTION_STATS, PipelineConfig, TrainingSet, WallDataset, make_loader
@@ -155,6 +155,7 @@ def test_chunk_targets_match_commanded_absolute_targets(source, ours):
             if not valid.all():  # padding repeats the last target
                 np.testing.assert_allclose(chunk[~valid], np.repeat(chunk[valid][-1:], (~valid).sum(), 0))
             assert np.all(chunk[:, ~traj.dof_mask] == 0)  # aloha: base, lift, head masked
+        np.testing.assert_allclose(frame_actions(traj), source.column("action", ep) * traj.dof_mask, atol=1e-6)
 
 
 def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):
@@ -168,9 +169,10 @@ def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):
     assert loaded == training_set.stats
     again = TrainingSet(training_set.sources, training_set.model_config, training_set.config, stats=loaded)
     np.testing.assert_array_equal(again.normalized_chunk(0, 3)[0], training_set.normalized_chunk(0, 3)[0])
-    np.testing.assert_allclose(unnormalize(again.normalized_chunk(0, 3)[0], loaded[ACTION_STATS])[valid][:, mask],
-                               np.clip(chunk, *np.array([loaded[ACTION_STATS].q01, loaded[ACTION_STATS].q99]))[valid][:, mask],
-                               atol=1e-5)
+    stats = loaded[ACTION_STATS]
+    clipped = np.clip(chunk, np.array(stats.q01), np.array(stats.q99))  # normalising clips to [q01, q99]
+    back = unnormalize(again.normalized_chunk(0, 3)[0], stats)
+    np.testing.assert_allclose(back[valid][:, mask], clipped[valid][:, mask], atol=1e-5)
 
 
 def test_stationary_filter_drops_the_pause(training_set):
@@ -183,6 +185,7 @@ def test_stationary_filter_drops_the_pause(training_set):
     assert set(range(PAUSE[1], 24)) <= kept0 and set(range(0, PAUSE[0])) <= kept0
     assert dropped == PAUSE[1] - PAUSE[0]
     assert len(training_set.kept[1]) == 7
+    assert f"ours: {dropped} of 31 frames (2 episodes) dropped as stationary" in training_set.report()
 
 
 def test_power_sampling_groups_and_counts(source, foreign, config):
@@ -213,7 +216,7 @@ def test_action_samples_collate_with_codes_and_instructions(training_set, config
     ar = sample.input_ids[sample.token_types == 3] - config.action_token_offset
     assert ar.tolist() == [c for c in expected_codes.tolist() if c >= 0] and len(ar) > 0
     np.testing.assert_allclose(sample.actions[:4], training_set.normalized_chunk(0, 20)[0][:4])
-    batch = SequenceBuilder.collate(data.builder, [sample, data.action_sample(1, 0, rng)])
+    batch = data.builder.collate([sample, data.action_sample(1, 0, rng)])
     assert batch.actions.shape == (2, config.action.horizon, 26) and batch.action_mask.sum() == 4 + 7
 
     instructions = {training_set.instruction(0, 2, np.random.default_rng(i)) for i in range(60)}
@@ -222,12 +225,27 @@ def test_action_samples_collate_with_codes_and_instructions(training_set, config
     assert set(ann.paraphrases) <= instructions and ann.segments[1].text not in instructions
 
 
+def test_rvq_codes_with_state_conditioning(training_set, config):
+    from policy.tokenizer import make_action_tokenizer
+
+    state_dim = training_set.sources[0].state(0).shape[1]
+    rvq = make_action_tokenizer("rvq", preset="tiny", horizon=FPS, state_dim=state_dim)
+    config = config.with_action_tokenizer(rvq)
+    data = WallDataset(training_set, SequenceBuilder(config), tokenizer=rvq, tokenizer_state=True)
+    sample = data.action_sample(0, 5, np.random.default_rng(0))
+    chunk, _, mask = training_set.normalized_chunk(0, 5)
+    state = torch.from_numpy(training_set.sources[0].state(0)[5][None].astype(np.float32))
+    want = rvq.encode(torch.from_numpy(chunk[None]), torch.from_numpy(mask[None]), state)[0]
+    got = sample.input_ids[sample.token_types == 3] - config.action_token_offset
+    assert got.tolist() == want.tolist() and len(got) == rvq.num_tokens
+
+
 def test_bridge_point_lies_on_the_object(source, config):
     gen = BridgeGenerator(config)
     env = gen.env_at(source, 0, 5)
     hits = 0
     for camera in env.robot.cameras:
-        seg = segmentation(env, camera)
+        seg = gen.segmentation(env, camera)
         image = env.render(camera)
         for obj in scene_objects(env.model):
             p = gen.visible_pixel(env, obj, camera, seg)
@@ -272,10 +290,18 @@ def test_multimodal_mix_is_nine_to_one(training_set, config):
     assert data.fallbacks == 0
 
 
-def test_loader_with_worker_seeding(training_set, config):
-    loader = make_loader(WallDataset(training_set, SequenceBuilder(config)), batch_size=2, seed=5)
-    batch = next(iter(loader))
-    assert batch.batch_size == 2 and batch.pixel_values.shape[0] > 0
+def test_loader_workers_shard_the_same_stream(source, config):
+    ts = TrainingSet([source], config, PipelineConfig(seed=2, multimodal_ratio=0.5))
+    data = WallDataset(ts, SequenceBuilder(config), bridge=BridgeGenerator(config))
+    single = [s for s, _ in zip(data, range(4))]
+    assert {bool(s.action_mask.any()) for s in single} == {True, False}  # both kinds in the stream
+    loader = make_loader(data, batch_size=1, num_workers=2, seed=5)
+    # Worker w serves draws w, w + 2, ...; the loader interleaves workers, so the stream is unchanged.
+    batches = [b for b, _ in zip(loader, range(4))]
+    for s, b in zip(single, batches, strict=True):
+        assert b.batch_size == 1
+        np.testing.assert_array_equal(b.input_ids[0, : len(s.input_ids)].numpy(), s.input_ids)
+        np.testing.assert_array_equal(b.actions[0].numpy(), s.actions)
 
 
 def test_foreign_dataset_maps_euler_absolute_poses(foreign, tmp_path):
@@ -300,6 +326,21 @@ def test_foreign_dataset_maps_euler_absolute_poses(foreign, tmp_path):
             assert chunk[k, grip_i] == pytest.approx(0.5)  # 0.04 m of an 0.08 m stroke
     assert np.all(np.abs(np.diff(chunk[:, 3:9], axis=0)) < 0.2)  # continuous through the yaw wrap
     assert src.images(0, 0)["head"].shape == (32, 32, 3)
+
+
+def test_frame_and_tool_conventions(foreign):
+    quarter = (0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # source x is our y: rotate +90 deg about z
+    arms = {arm: {side: dict(f, frame=list(quarter), tool=list(quarter)) for side, f in fields.items()}
+            for arm, fields in FOREIGN_MAPPING["arms"].items()}
+    src = LeRobotSource(foreign[0], SourceMapping.from_json({**FOREIGN_MAPPING, "arms": arms}))
+    plain = LeRobotSource(foreign[0], SourceMapping.from_json(FOREIGN_MAPPING))
+    f = np.reshape(quarter, (3, 3))
+    a, b = src.trajectory(0), plain.trajectory(0)
+    np.testing.assert_allclose(a.ee_pos, b.ee_pos @ f.T, atol=1e-12)
+    np.testing.assert_allclose(a.target_rot, f @ b.target_rot @ f, atol=1e-12)
+    with pytest.raises(PolicyError, match="rotation matrix"):
+        SourceMapping.from_json({**FOREIGN_MAPPING, "arms": {"left": {"state": {
+            "key": "observation.eef", "pos": 0, "rot": 3, "rotation": "euler:xyz", "frame": [1, 0, 0]}}}})
 
 
 def test_bad_mappings_name_the_problem(foreign):

@@ -170,7 +170,7 @@ def test_ring_stack_needs_the_pole_through_the_ring():
     on_base = Z + ring_stacking.POLE_BASE_HEIGHT + ring_stacking.RING_HALF_HEIGHT
     place_body(env, "ring", [px + 0.12, py, Z + ring_stacking.RING_HALF_HEIGHT])
     assert evaluate(env) == set()
-    place_body(env, "ring", [px, py, ring_stacking.pole_top(env.layout) + 0.03])  # hovering over the top
+    place_body(env, "ring", [px, py, ring_stacking.pole_top() + 0.03])  # hovering over the top
     assert evaluate(env) == set()
     place_body(env, "ring", [px + 0.005, py, on_base], yaw=0.4)
     assert evaluate(env) == {"stack"}

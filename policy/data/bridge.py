@@ -149,12 +149,20 @@ class BridgeQA:
 class BridgeGenerator:
     """Re-creates episode scenes (a few cached envs) and writes grounded questions for one frame."""
 
-    def __init__(self, config: WallOSSConfig, max_envs: int = 2, check_visibility: bool = True) -> None:
+    def __init__(self, config: WallOSSConfig, max_envs: int = 2, max_episodes: int = 8,
+                 check_visibility: bool = True) -> None:
         self.config = config
         self.check_visibility = check_visibility
         self._envs: OrderedDict[tuple, object] = OrderedDict()
         self._max_envs = max_envs
-        self._physics: dict[tuple[int, int], np.ndarray] = {}
+        self._physics: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()  # (T, P) per episode
+        self._max_episodes = max_episodes
+        self._seg: dict[int, mujoco.Renderer] = {}  # id(env) -> its segmentation renderer
+
+    def fresh(self) -> BridgeGenerator:
+        """A generator with the same settings and no scenes, for a forked DataLoader worker: MuJoCo
+        renderers (GL contexts) made by the parent process must not be used in a child."""
+        return BridgeGenerator(self.config, self._max_envs, self._max_episodes, self.check_visibility)
 
     # -- scene ---------------------------------------------------------------------------------
 
@@ -162,32 +170,62 @@ class BridgeGenerator:
         """The sim env of ``source``'s episode with the recorded physics state of ``frame`` set."""
         from collection.replay import episode_physics_states
         from sim.env import make_env
+        from sim.errors import SimError
 
         ann = source.episodes[episode].annotation
         if ann is None or ann.seed is None:
             raise PolicyError(f"episode {episode} of {source.name!r} has no studio annotation with a seed; "
                               "bridge samples need the sim scene")
-        cam_key = next(iter(source.mapping.cameras.values()))
-        h, w = source.dataset.meta.features[cam_key]["shape"][:2]
-        key = (ann.robot, ann.task, source.fps, (int(h), int(w)))
-        env = self._envs.pop(key, None)
+        shapes = {tuple(source.dataset.meta.features[k]["shape"][:2]) for k in source.mapping.cameras.values()}
+        if len(shapes) != 1:
+            raise PolicyError(f"source {source.name!r} has cameras of different sizes {sorted(shapes)}; "
+                              "bridge samples re-render one size per scene")
+        h, w = shapes.pop()
+        key = (ann.robot, ann.task, ann.seed, source.fps, (int(h), int(w)))
+        env = self._envs.pop(key, None)  # one env per layout: rebuilding a scene costs ~0.3 s
         if env is None:
-            env = make_env(ann.robot, ann.task, seed=ann.seed, fps=source.fps, image_size=(int(h), int(w)))
+            try:
+                env = make_env(ann.robot, ann.task, seed=ann.seed, fps=source.fps, image_size=(int(h), int(w)))
+            except SimError as e:
+                raise PolicyError(f"cannot re-create the scene of episode {episode} of {source.name!r}: {e}") from None
             while len(self._envs) >= self._max_envs:
-                self._envs.popitem(last=False)[1].close()
-        elif env.seed != ann.seed:
-            env.reset(ann.seed)
+                self._close(self._envs.popitem(last=False)[1])
         self._envs[key] = env
         pkey = (id(source), episode)
-        if pkey not in self._physics:
-            self._physics[pkey] = episode_physics_states(source.dataset, source.episodes[episode].index)
-        env.set_physics_state(self._physics[pkey][frame])
+        states = self._physics.pop(pkey, None)
+        if states is None:
+            states = episode_physics_states(source.dataset, source.episodes[episode].index)
+            while len(self._physics) >= self._max_episodes:
+                self._physics.popitem(last=False)
+        self._physics[pkey] = states
+        try:
+            env.set_physics_state(states[frame])
+        except SimError as e:
+            raise PolicyError(f"episode {episode} of {source.name!r} does not fit its re-created scene: {e}") from None
         return env
+
+    def _close(self, env) -> None:
+        renderer = self._seg.pop(id(env), None)
+        if renderer is not None:
+            renderer.close()
+        env.close()
 
     def close(self) -> None:
         for env in self._envs.values():
-            env.close()
+            self._close(env)
         self._envs.clear()
+
+    def segmentation(self, env, camera: str) -> np.ndarray:
+        """(H, W) geom id rendered at each pixel of ``camera`` (-1 where no geom), at the env's image size."""
+        if id(env) not in self._seg:
+            h, w = env.image_size
+            renderer = mujoco.Renderer(env.model, height=h, width=w)
+            renderer.enable_segmentation_rendering()
+            self._seg[id(env)] = renderer
+        renderer = self._seg[id(env)]
+        renderer.update_scene(env.data, camera=camera)
+        seg = renderer.render()  # (H, W, 2): object id, object type
+        return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
 
     # -- geometry in model pixels -----------------------------------------------------------------
 
@@ -241,7 +279,7 @@ class BridgeGenerator:
         for o in objects:
             counts[o.description] = counts.get(o.description, 0) + 1
         out: list[BridgeQA] = []
-        seg = segmentation(env, view) if self.check_visibility else None  # (H, W) geom ids
+        seg = self.segmentation(env, view) if self.check_visibility else None  # (H, W) geom ids
 
         def point_of(o: SceneObject) -> str | None:
             p = self.visible_pixel(env, o, view, seg)
@@ -298,16 +336,3 @@ def _progress_answer(ann, segments, frame: int) -> str:
     if not done:
         return f"Nothing has been completed yet. {progress}"
     return f"Done so far: {'; '.join(done)}. {progress}"
-
-
-def segmentation(env, camera: str) -> np.ndarray:
-    """(H, W) geom id rendered at each pixel of ``camera`` (-1 where no geom), at the env's image size."""
-    h, w = env.image_size
-    renderer = mujoco.Renderer(env.model, height=h, width=w)
-    try:
-        renderer.enable_segmentation_rendering()
-        renderer.update_scene(env.data, camera=camera)
-        seg = renderer.render()  # (H, W, 2): object id, object type
-    finally:
-        renderer.close()
-    return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)

@@ -80,9 +80,19 @@ class PoseField:
     gripper: int | None = None
     # Source values meaning (closed, open); mapped to [0, 1]. Swap them for a flipped polarity.
     gripper_range: tuple[float, float] = (0.0, 1.0)
+    # Row-major 3x3 rotations bringing the source to the report's conventions (empty = identity):
+    # ``frame`` maps the source base frame to x forward / y left / z up (p' = F p, R' = F R), and
+    # ``tool`` re-expresses the gripper frame so the zero rotation is a forward-facing gripper with a
+    # horizontal opening (R' = F R T).
+    frame: tuple[float, ...] = ()
+    tool: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         rotation_size(self.rotation)
+        for what, m in (("frame", self.frame), ("tool", self.tool)):
+            if m and (len(m) != 9 or not np.allclose(np.reshape(m, (3, 3)) @ np.reshape(m, (3, 3)).T, np.eye(3),
+                                                     atol=1e-6)):
+                raise PolicyError(f"{what} of {self.key!r} must be 9 numbers forming a rotation matrix (row-major)")
         if min(self.pos, self.rot) < 0 or (self.gripper is not None and self.gripper < 0):
             raise PolicyError(f"pose field indices of {self.key!r} must be >= 0")
         if self.gripper_range[0] == self.gripper_range[1]:
@@ -98,6 +108,11 @@ class PoseField:
         """(T, D) column -> positions (T, 3), rotations (T, 3, 3), gripper opening (T,) in [0, 1] or None."""
         pos = column[:, self.pos : self.pos + 3].astype(np.float64)
         rot = to_matrix(column[:, self.rot : self.rot + rotation_size(self.rotation)], self.rotation)
+        if self.frame:
+            f = np.reshape(self.frame, (3, 3))
+            pos, rot = pos @ f.T, f @ rot
+        if self.tool:
+            rot = rot @ np.reshape(self.tool, (3, 3))
         if self.gripper is None:
             return pos, rot, None
         closed, opened = self.gripper_range
@@ -208,8 +223,9 @@ def _pose_field(d: dict | None) -> PoseField | None:
     if d is None:
         return None
     d = dict(d)
-    if "gripper_range" in d:
-        d["gripper_range"] = tuple(float(x) for x in d["gripper_range"])
+    for key in ("gripper_range", "frame", "tool"):
+        if key in d:
+            d[key] = tuple(float(x) for x in d[key])
     return PoseField(**d)
 
 

@@ -216,6 +216,14 @@ class TrainingSet:
             "config": asdict(self.config),
         }
 
+    def report(self) -> str:
+        """The summary as printable lines."""
+        lines = [f"{name}: {r['dropped']} of {r['frames']} frames ({r['episodes']} episodes) dropped as stationary"
+                 for name, r in self.stationary.items()]
+        lines += [f"group {g['source']} / {g['task']}: {g['trajectories']} trajectories -> {g['draws']} draws per epoch"
+                  for g in self.summary()["groups"]]
+        return "\n".join(lines)
+
     # -- instructions -------------------------------------------------------------------------------
 
     def instruction(self, episode: int, frame: int, rng: np.random.Generator) -> str:
@@ -256,7 +264,7 @@ class WallDataset(torch.utils.data.IterableDataset):
         bridge: BridgeGenerator | None = None,
         rank: int = 0,
         world_size: int = 1,
-        tokenizer_state: bool = False,  # pass the normalised state to the tokenizer's encode
+        tokenizer_state: bool = False,  # pass the raw state to encode (state-conditioned RVQ normalises it itself)
     ) -> None:
         super().__init__()
         self.set = training_set
@@ -277,6 +285,9 @@ class WallDataset(torch.utils.data.IterableDataset):
     def __iter__(self):
         info = torch.utils.data.get_worker_info()
         workers, worker = (1, 0) if info is None else (info.num_workers, info.id)
+        if info is not None and self.bridge is not None:
+            # Keep the inherited generator referenced (never used, never closed here) and start clean.
+            self._inherited_bridge, self.bridge = self.bridge, self.bridge.fresh()
         while True:
             epoch = self.sampler.epoch
             for position, draw in enumerate(self.sampler):
@@ -292,11 +303,15 @@ class WallDataset(torch.utils.data.IterableDataset):
             self.fallbacks += 1
         return self.action_sample(episode, frame, rng)
 
-    def action_codes(self, chunk: np.ndarray, mask: np.ndarray, state: np.ndarray | None) -> np.ndarray | None:
+    def action_codes(self, episode: int, frame: int, chunk: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
+        """(num_tokens,) discrete codes of a normalised (H, 26) chunk (padding frames hold the last target)."""
         if self.tokenizer is None:
             return None
-        st = torch.from_numpy(state[None]) if (self.tokenizer_state and state is not None) else None
-        codes = self.tokenizer.encode(torch.from_numpy(chunk[None]), torch.from_numpy(mask[None]), st)
+        state = None
+        if self.tokenizer_state:
+            src, e = self.set.source_of(episode)
+            state = torch.from_numpy(src.state(e)[frame][None].astype(np.float32))  # (1, S)
+        codes = self.tokenizer.encode(torch.from_numpy(chunk[None]), torch.from_numpy(mask[None]), state)
         return codes[0].cpu().numpy()
 
     def action_sample(self, episode: int, frame: int, rng: np.random.Generator):
@@ -309,7 +324,7 @@ class WallDataset(torch.utils.data.IterableDataset):
             state=state,
             actions=chunk[valid],  # padding is at the end: the builder marks the rest invalid
             dof_mask=mask,
-            action_codes=self.action_codes(chunk, mask, state),
+            action_codes=self.action_codes(episode, frame, chunk, mask),
             train=self.set.config.train,
             rng=rng,
             embodiment=src.mapping.embodiment,

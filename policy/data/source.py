@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -20,6 +21,9 @@ from policy.data.mapping import SourceMapping
 from policy.errors import PolicyError
 from sim.action_space import ACTION_DIM, ARMS
 
+if TYPE_CHECKING:  # pragma: no cover
+    from collection.annotations import EpisodeAnnotation
+
 
 @dataclass(frozen=True)
 class EpisodeInfo:
@@ -27,7 +31,7 @@ class EpisodeInfo:
     start: int  # global frame index of the episode's first frame
     length: int
     task: str  # the LeRobot task string (goal instruction)
-    annotation: object | None  # collection.EpisodeAnnotation when the dataset has studio annotations
+    annotation: EpisodeAnnotation | None  # present when the dataset has studio annotations
 
     @property
     def group_task(self) -> str:
@@ -39,7 +43,9 @@ class LeRobotSource:
     """One dataset on disk + its mapping; ``trajectory(i)`` and ``images(i, t)`` serve the pipeline."""
 
     def __init__(self, root: str | Path, mapping: SourceMapping, repo_id: str | None = None) -> None:
-        os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local dataset must never reach the hub
+        # A local dataset must never reach the hub. This only takes effect if huggingface_hub is not
+        # imported yet; the CLI and the tests set HF_HUB_OFFLINE=1 themselves.
+        os.environ.setdefault("HF_HUB_OFFLINE", "1")
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         self.root = Path(root)
@@ -115,12 +121,13 @@ class LeRobotSource:
         """Every needed vector feature for all frames, (N, D) in global frame-index order (float64)."""
         keys = sorted(self._needed_keys())
         table = self.dataset.hf_dataset.with_format("arrow", columns=["index", *keys])[:]
-        order = np.argsort(table["index"].to_numpy())
+        index = table["index"].to_numpy()
+        order = np.argsort(index)
+        self._index = index[order]  # (N,) sorted global frame indices
         out = {}
         for key in keys:
             col = np.stack(table[key].to_numpy(zero_copy_only=False)).astype(np.float64)  # (N, D)
             out[key] = col[order]
-        self._offset = int(table["index"].to_numpy().min()) if len(order) else 0
         return out
 
     # -- serving -------------------------------------------------------------------------------------
@@ -128,7 +135,11 @@ class LeRobotSource:
     def column(self, key: str, episode: int) -> np.ndarray:
         """(T, D) one episode's values of a mapped vector feature."""
         info = self.episodes[episode]
-        lo = info.start - self._offset
+        lo = int(np.searchsorted(self._index, info.start))
+        rows = self._index[lo : lo + info.length]
+        if len(rows) != info.length or rows[0] != info.start or rows[-1] != info.start + info.length - 1:
+            raise PolicyError(f"{self.root}: episode {info.index} does not hold frames "
+                              f"{info.start}..{info.start + info.length - 1} contiguously")
         return self._columns[key][lo : lo + info.length]
 
     def trajectory(self, episode: int) -> Trajectory:

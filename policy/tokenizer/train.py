@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from policy.errors import PolicyError
 from policy.tokenizer.base import ACTION_DIM
@@ -80,6 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, help="torch CPU threads (1 is fastest for small models on a busy machine)")
     p.add_argument("--val-frac", type=float, default=0.1)
     p.add_argument("--vocab-size", type=int, default=1024, help="FAST BPE vocabulary size")
     p.add_argument("--scale", type=float, default=10.0, help="FAST DCT quantisation scale")
@@ -113,6 +115,8 @@ def _fit_fast_cli(args: argparse.Namespace, train: Arrays, val: Arrays) -> dict[
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.threads is not None:
+        torch.set_num_threads(max(1, args.threads))
     try:
         train, val = split(load_npz(args.data), args.val_frac, args.seed)
         report = (_train_rvq_cli if args.tokenizer == "rvq" else _fit_fast_cli)(args, train, val)

@@ -12,16 +12,21 @@ Segments:
   so a pick aims at where the object *is*), then wait until the arm is there or a timeout passes.
 * :class:`Grip` — set the gripper opening and hold still for a while.
 * :class:`Wait` — hold still until a condition holds (e.g. the other arm finished) or a timeout.
+* :class:`Home` — back to the pose the arm had when the expert started (the rubric's "retract");
+  :class:`Ready` — a gripper-down pose below it, where top-down work starts and idle arms wait.
 
-:class:`Home` returns to the pose the arm had when the expert started (the rubric's "retract");
-:func:`pick`, :func:`place` and :func:`pick_and_place` expand to the usual segment lists.
+:func:`pick` and :func:`place` expand to the usual segment lists. A *plan* is a list of steps, each
+``(arm, segments)`` or ``{arm: segments}``, run one after another by :func:`in_turns`;
+:class:`PlannedExpert` builds its plan from the scene on the first tick, and :func:`transfer_plan`
+moves an object with whichever arm reaches (or relays it across the table between the two).
 """
 
 from __future__ import annotations
 
+import abc
 from collections import deque
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Iterable, Sequence, Union
+from typing import TYPE_CHECKING, Callable, Sequence, Union
 
 import numpy as np
 
@@ -111,14 +116,20 @@ class ArmContext:
     home: Setpoint
 
 
-class Segment:
+class Segment(abc.ABC):
     """One step of an arm's script. ``start`` is called once, then ``tick`` until it returns True."""
 
     def start(self, ctx: ArmContext) -> None:
         self.t0 = float(ctx.view.time)
 
-    def tick(self, ctx: ArmContext) -> bool:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def tick(self, ctx: ArmContext) -> bool:
+        """Advance ``ctx.sp`` by one control tick; True when this segment is finished."""
+
+
+# A plan step: one arm's segments, or several arms' segments that run together.
+Step = Union[tuple[str, Sequence[Segment]], dict[str, Sequence[Segment]]]
+Plan = Sequence[Step]
 
 
 def _resolve(spec, view: "SimView"):
@@ -308,13 +319,6 @@ def place(place_pos: PosSpec, rot: RotSpec, p: PickPlaceParams = PickPlaceParams
     ]
 
 
-def pick_and_place(
-    grasp_pos: PosSpec, grasp_rot: RotSpec, place_pos: PosSpec, place_rot: RotSpec = None,
-    p: PickPlaceParams = PickPlaceParams(),
-) -> list[Segment]:
-    return pick(grasp_pos, grasp_rot, p) + place(place_pos, place_rot, p)
-
-
 # --- the expert --------------------------------------------------------------------------------------
 
 @dataclass
@@ -387,11 +391,7 @@ class ScriptedExpert(Expert):
         return all(r.done for r in self._runners.values())
 
 
-def chain(*parts: Iterable[Segment]) -> list[Segment]:
-    return [seg for part in parts for seg in part]
-
-
-def in_turns(steps: Sequence[tuple[str, Sequence[Segment]] | dict[str, Sequence[Segment]]]) -> dict[str, list[Segment]]:
+def in_turns(steps: Plan) -> dict[str, list[Segment]]:
     """Per-arm scripts that run ``steps`` one after another.
 
     A step is ``(arm, segments)`` or ``{arm: segments, ...}`` for arms that move together. While one
@@ -425,8 +425,6 @@ def in_turns(steps: Sequence[tuple[str, Sequence[Segment]] | dict[str, Sequence[
 
 
 # --- task-level helpers ------------------------------------------------------------------------------
-
-Plan = Sequence[tuple[str, Sequence[Segment]] | dict[str, Sequence[Segment]]]
 
 
 class PlannedExpert(Expert):
@@ -539,7 +537,7 @@ def pick_place_body(
 
 def transfer_plan(
     frames: dict[str, ArmFrame], body: str, pick_base: Sequence[float], place_base: Sequence[float],
-    relay_base: Sequence[float] | Callable[[], Sequence[float]], p: PickPlaceParams = PickPlaceParams(),
+    relay_base: Sequence[float], p: PickPlaceParams = PickPlaceParams(),
     symmetry: float = np.pi / 2,
 ) -> Plan:
     """Steps moving ``body`` from ``pick_base`` to ``place_base``: one arm if one reaches both, else a relay.
@@ -551,7 +549,7 @@ def transfer_plan(
     arm, reach = best_arm(frames, [pick_base, place_base])
     if reach <= REACH:
         return [(arm, pick_place_body(frames[arm], body, place_base, p, symmetry))]
-    relay = np.asarray(relay_base() if callable(relay_base) else relay_base, dtype=float)
+    relay = np.asarray(relay_base, dtype=float)
     first, _ = best_arm(frames, [pick_base, relay])
     second, _ = best_arm({a: f for a, f in frames.items() if a != first}, [relay, place_base])
     # The first arm backs off while the second comes for the object: it has risen clear already.

@@ -17,6 +17,7 @@ from sim.tasks import objects, predicates
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
 from sim.tasks.primitives import (
     OPEN,
+    ArmFrame,
     Grip,
     Move,
     PickPlaceParams,
@@ -24,6 +25,8 @@ from sim.tasks.primitives import (
     arm_frames,
     base_point,
     best_arm,
+    body_yaw_base,
+    grasp_yaw,
     home_both,
     pick,
     ready_both,
@@ -52,7 +55,8 @@ LIFT = 0.03
 GRASP = PickPlaceParams(grasp_dz=0.011, hover=0.08)
 
 
-def pole_top(layout: Layout) -> float:
+def pole_top() -> float:
+    """World height of the pole's tip."""
     return scene.TABLE_HEIGHT + POLE_BASE_HEIGHT + POLE_HEIGHT
 
 
@@ -124,7 +128,7 @@ class RingStacking(Task):
         if held and off_axis < 0.025:
             done.add("move")
         # Around the pole: its axis inside the hole, the ring below the pole's top and let go.
-        if not held and off_axis < HOLE - POLE_RADIUS and ring[2] < pole_top(layout) - 0.02:
+        if not held and off_axis < HOLE - POLE_RADIUS and ring[2] < pole_top() - 0.02:
             done.add("stack")
         if {"grasp", "move", "stack"} <= (scored | done) and predicates.retracted(
             view, predicates.home_ee_base(view), ["ring"]
@@ -135,7 +139,7 @@ class RingStacking(Task):
     def expert(self, layout: Layout) -> PlannedExpert:
         z = scene.TABLE_HEIGHT
         pole_w = np.array([*layout.params["pole"], 0.0])
-        top = pole_top(layout)
+        top = pole_top()
 
         def plan(view: "SimView"):
             frames = arm_frames(view)
@@ -159,25 +163,22 @@ class RingStacking(Task):
         return PlannedExpert(plan)
 
 
-def _grip_side(view: "SimView", frame, ring_world: np.ndarray) -> tuple[np.ndarray, float]:
+def _grip_side(view: "SimView", frame: ArmFrame, ring_world: np.ndarray) -> tuple[np.ndarray, float]:
     """The middle of the ring side to pinch (base frame, at the ring's height) and the finger yaw.
 
-    Of the four sides, the one facing the arm whose radial direction is nearest the arm's untwisted
-    finger yaw, so the wrist barely turns and the ring hangs away from the arm.
+    The fingers close along a side's outward normal; of the four sides, the nearest to the arm's mount
+    (the ring then hangs away from the arm), with the wrist's twist from its untwisted yaw as tie-break.
     """
     ring_b = base_point(view, ring_world)
-    ring_yaw = float(np.arctan2(*view.to_base(ring_world, view.body_rot("ring"))[1][[1, 0], 0]))
-    best = None
+    ring_yaw = body_yaw_base(view, "ring")
+    options = []
     for k in range(RING_SIDES):
-        normal = ring_yaw + np.pi / RING_SIDES + k * 2 * np.pi / RING_SIDES  # capsule centres of add_ring
+        normal = ring_yaw + np.pi / RING_SIDES + k * 2 * np.pi / RING_SIDES  # add_ring's piece centres
         point = ring_b + APOTHEM * np.array([np.cos(normal), np.sin(normal), 0.0])
-        twist = abs(np.angle(np.exp(1j * 2 * (normal - frame.yaw_at(point))))) / 2  # fingers are symmetric
-        cost = frame.reach(point) + 0.05 * twist
-        if best is None or cost < best[0]:
-            ref = frame.yaw_at(point)
-            yaw = normal if abs(np.angle(np.exp(1j * (normal - ref)))) <= np.pi / 2 else normal + np.pi
-            best = (cost, point, yaw)
-    return best[1], float(best[2])
+        yaw = grasp_yaw(normal, frame.yaw_at(point), np.pi)  # the two fingers are interchangeable
+        options.append((frame.reach(point) + 0.05 * abs(yaw - frame.yaw_at(point)), point, yaw))
+    _, point, yaw = min(options, key=lambda o: o[0])
+    return point, float(yaw)
 
 
 def _carry(arm: str, body: str, goal_base: np.ndarray):

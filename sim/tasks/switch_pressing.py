@@ -14,7 +14,20 @@ import numpy as np
 from sim import scene
 from sim.tasks import objects, predicates
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
-from sim.tasks.primitives import CLOSED, Grip, Move, PlannedExpert, Ready, arm_frames, base_point, best_arm, home_both, top_down_rot, with_retreats
+from sim.tasks.primitives import (
+    CLOSED,
+    Grip,
+    Move,
+    PlannedExpert,
+    Ready,
+    arm_frames,
+    base_point,
+    best_arm,
+    grasp_yaw,
+    home_both,
+    top_down_rot,
+    with_retreats,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco
@@ -107,10 +120,7 @@ class SwitchPressing(Task):
             down = base_point(view, [press[0], press[1], flat + FINGERTIP - PUSH])
             arm, _ = best_arm(frames, [above])
             # Fingers close across the paddle's length, so the closed fingertips' thin edge lands on its raised end.
-            base_yaw = yaw - view.base_yaw()
-            yaws = [base_yaw, base_yaw + np.pi]
-            ref = frames[arm].yaw_at(above)
-            grip_yaw = min(yaws, key=lambda a: abs(np.angle(np.exp(1j * (a - ref)))))
+            grip_yaw = grasp_yaw(yaw - view.base_yaw(), frames[arm].yaw_at(above), np.pi)
             rot = top_down_rot(grip_yaw)
             press_steps = [
                 Ready(gripper=CLOSED),

@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from app.latest import Latest
+from app.priority import CAMERA_NICE, lower_current_thread
 from app.render_twin import EnvSpec, RenderTwin
 from app.sim_loop import RateMeter
 
@@ -89,6 +90,7 @@ class CameraFeed:
         self._twin_epoch = epoch
 
     def _run(self) -> None:
+        lower_current_thread(CAMERA_NICE)
         version = 0
         while not self._stop.is_set():
             begin = time.perf_counter()

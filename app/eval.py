@@ -36,6 +36,7 @@ class EvalConfig:
     smooth: bool = True
     latency_s: float | None = None  # fixed latency for the virtual clock; None = measured
     threads: int = 1  # torch threads per worker process
+    source: str | None = None  # whose state statistics, for a checkpoint trained on several datasets
 
     def __post_init__(self) -> None:
         if not self.tasks:
@@ -44,17 +45,17 @@ class EvalConfig:
             raise AppError(f"--episodes must be >= 1, got {self.episodes}")
 
 
-def _init_worker(checkpoint: str, threads: int) -> None:
+def _init_worker(checkpoint: str, threads: int, source: str | None = None) -> None:
     global _POLICY
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import torch
 
     from app.policy_worker import ThreadPolicy
-    from policy.inference import load_policy
+    from policy.inference import InferenceConfig, load_policy
 
     torch.set_num_threads(max(1, threads))
-    _POLICY = ThreadPolicy(load_policy(checkpoint))
+    _POLICY = ThreadPolicy(load_policy(checkpoint, InferenceConfig(source=source)))
 
 
 def _episode(task: str, seed: int, config: EvalConfig) -> dict[str, Any]:
@@ -108,7 +109,7 @@ def evaluate(config: EvalConfig, progress: Callable[[dict], None] | None = None)
     t0 = time.perf_counter()
     results: list[dict] = []
     if n == 0:
-        _init_worker(str(files.directory), config.threads)
+        _init_worker(str(files.directory), config.threads, config.source)
         for job in jobs:
             results.append(_run_one(job))
             if progress:
@@ -117,7 +118,7 @@ def evaluate(config: EvalConfig, progress: Callable[[dict], None] | None = None)
         import multiprocessing as mp
 
         with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(str(files.directory), config.threads)) as pool:
+                                 initargs=(str(files.directory), config.threads, config.source)) as pool:
             for r in pool.map(_run_one, jobs):
                 results.append(r)
                 if progress:
@@ -191,3 +192,60 @@ def check_report(report: dict[str, Any]) -> None:
         problems.append("no average")
     if problems:
         raise AppError("not an evaluation report: " + "; ".join(problems))
+
+
+@dataclass
+class EvalJob:
+    """An evaluation running in the background (``python -m app.rollout_cli eval``), writing ``out``."""
+
+    process: Any  # subprocess.Popen
+    out: Path
+    log: Path
+    started: float = field(default_factory=time.time)
+
+    @property
+    def running(self) -> bool:
+        return self.process.poll() is None
+
+    def report(self) -> dict[str, Any] | None:
+        """The finished report, or None while running; a failed run raises AppError with its log tail."""
+        if self.running:
+            return None
+        if self.process.returncode != 0 or not self.out.is_file():
+            tail = self.log.read_text(errors="replace").splitlines()[-8:] if self.log.is_file() else []
+            raise AppError(f"evaluation failed (exit {self.process.returncode}): " + " | ".join(tail))
+        report = json.loads(self.out.read_text())
+        check_report(report)
+        return report
+
+    def cancel(self) -> None:
+        if self.running:
+            self.process.terminate()
+            self.process.wait(10)
+
+
+def launch_eval(config: EvalConfig, out: str | Path) -> EvalJob:
+    """Start ``config`` as a background process; its log sits beside ``out``."""
+    import subprocess
+    import sys
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    argv = [sys.executable, "-m", "app.rollout_cli", "eval", "--checkpoint", config.checkpoint,
+            "--episodes", str(config.episodes), "--robot", config.robot, "--seed", str(config.seed),
+            "--fps", str(config.fps), "--image-size", str(config.image_size[0]), "--json", str(out)]
+    for t in config.tasks:
+        argv += ["--task", t]
+    for flag, value in (("--max-steps", config.max_steps), ("--workers", config.workers),
+                        ("--latency", config.latency_s), ("--source", config.source)):
+        if value is not None:
+            argv += [flag, str(value)]
+    if not config.smooth:
+        argv.append("--raw")
+    log = out.with_suffix(".log")
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    with log.open("ab") as fh:
+        proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=root, env=env,
+                                start_new_session=True)
+    return EvalJob(proc, out, log)

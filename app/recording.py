@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from app.errors import AppError
+from app.priority import SAVE_NICE, lower_once
 from app.render_twin import EnvSpec, RenderTwin
 
 
@@ -79,9 +80,14 @@ class _TwinRenderer:
         twin.reseed(spec.seed)
         return twin.render(physics_state, self.size, self.cameras)
 
+    def _render_low(self, spec: EnvSpec, physics_state: np.ndarray) -> dict[str, np.ndarray]:
+        lower_once(SAVE_NICE)
+        return self._render(spec, physics_state)
+
     def for_episode(self, spec: EnvSpec):
         def render(physics_state: np.ndarray) -> dict[str, np.ndarray]:
-            return self._thread.submit(self._render, spec, physics_state).result()
+            lower_once(SAVE_NICE)  # the recorder's save thread: its encoding must not starve teleop
+            return self._thread.submit(self._render_low, spec, physics_state).result()
 
         return render
 

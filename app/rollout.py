@@ -172,7 +172,7 @@ class Rollout:
             self._activate(msg, req, latency)
         else:
             lat = self.config.latency_s if self.config.latency_s is not None else latency
-            self.ready = (msg, req, req.obs_frame + math.ceil(lat * self.env.fps - 1e-9), lat)
+            self.ready = (msg, req, req.obs_frame + math.ceil(lat * self.env.fps - 1e-9), latency)
 
     def _activate(self, msg: dict, req: _Request, latency: float) -> None:
         frame = self.env.frame
@@ -207,24 +207,19 @@ class Rollout:
             self._check_health()
         self.wait_s += time.perf_counter() - t0
 
-    def tick(self) -> dict:
-        """One control tick: collect replies, maybe request the next chunk, command the robot."""
+    def next_target(self) -> A.WholeBodyTarget:
+        """Everything of a control tick but the physics: collect replies, maybe request the next
+        chunk, and return the target to command now (the studio's control loop calls this)."""
         self._check_health()
         self._receive(0.0)
         if self.config.clock == "virtual" and self.executor.remaining == 0 and self.pending is not None:
             self._wait_virtual()
-        if self.ready is not None and self.env.frame >= self.ready[2]:
-            msg, req, _, lat = self.ready
-            self.ready = None
-            self._activate(msg, req, lat)
+        self._activate_ready()
         if self._needs_request():
             self._request()
             if self.config.clock == "virtual" and self.executor.chunk is None:
                 self._wait_virtual()
-                if self.ready is not None and self.env.frame >= self.ready[2]:
-                    msg, req, _, lat = self.ready
-                    self.ready = None
-                    self._activate(msg, req, lat)
+                self._activate_ready()
         try:
             target = self.executor.step()
         except SimError as exc:
@@ -232,9 +227,18 @@ class Rollout:
             target = self.executor.step()
         if self.on_frame is not None:
             self.on_frame(self, target)
-        out = self.env.step_targets(target)
         self.steps += 1
-        return out
+        return target
+
+    def _activate_ready(self) -> None:
+        if self.ready is not None and self.env.frame >= self.ready[2]:
+            msg, req, _, latency = self.ready
+            self.ready = None
+            self._activate(msg, req, latency)
+
+    def tick(self) -> dict:
+        """One control tick: :meth:`next_target`, then step the env with it."""
+        return self.env.step_targets(self.next_target())
 
     @property
     def done(self) -> bool:

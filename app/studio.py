@@ -18,6 +18,7 @@ import numpy as np
 from app.cameras import CameraFeed
 from app.errors import AppError
 from app.latest import Latest
+from app.priority import favour_interactive_threads
 from app.recording import EpisodeMeta, RecordingController, RecordingStatus, SaveRecord
 from app.render_twin import EnvSpec, make_env
 from app.session import ClientRegistry, OperatorLock
@@ -94,6 +95,7 @@ class Studio:
         with self.loop.exclusive():
             self._load(EnvSpec(config.robot, task, config.seed, config.fps, config.image_size))
         if config.threads:
+            favour_interactive_threads()
             self.loop.start()
             self.cameras.start()
 

@@ -2,24 +2,19 @@
 
     OMP_NUM_THREADS=2 .venv/bin/python benchmarks/experts.py [TASK ...] [--seeds 10] [--fps 30] [--robot NAME]
 
-Without task names it runs the five tabletop tasks of ``sim.tasks`` set A. Prints one line per
-(task, robot): mean / min progress, success count, median control ticks and wall time per episode.
-``benchmark()`` is the reusable part (other task sets call it with their own names).
+Without task names it runs every registered task. Prints one line per (task, robot): mean / min
+progress, success count, median control ticks and wall time per episode.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import statistics
 import time
 from dataclasses import dataclass
 
 from sim.env import make_env
-from sim.errors import SimError
-from sim.tasks.base import get_task, task_names
-
-TASKS_A = ("block_sorting", "color_block_sorting", "fruit_sorting", "switch_pressing", "ring_stacking")
+from sim.tasks import get_task, task_names
 
 
 @dataclass(frozen=True)
@@ -43,18 +38,7 @@ class ExpertScore:
         )
 
 
-def ensure_registered(task: str) -> None:
-    """Import ``sim.tasks.<task>`` if the package's ``__init__`` has not registered it yet."""
-    if task in task_names():
-        return
-    try:
-        importlib.import_module(f"sim.tasks.{task}")
-    except ModuleNotFoundError:
-        raise SimError(f"unknown task {task!r}; registered: {', '.join(task_names())}") from None
-
-
 def run_expert(task: str, robot: str, seeds: range, fps: int) -> ExpertScore:
-    ensure_registered(task)
     env = make_env(robot, task, seed=seeds[0], fps=fps, image_size=(32, 32))
     progress, success, ticks, wall = [], [], [], []
     for seed in seeds:
@@ -76,8 +60,7 @@ def benchmark(tasks: list[str] | tuple[str, ...], seeds: int = 10, fps: int = 30
     """Run each task's expert on seeds ``0..seeds-1`` for each robot it supports; print and return the scores."""
     scores = []
     for task in tasks:
-        ensure_registered(task)
-        for robot in robots or get_task(task).robots:
+            for robot in robots or get_task(task).robots:
             score = run_expert(task, robot, range(seeds), fps)
             print(score.line(), flush=True)
             scores.append(score)
@@ -86,7 +69,7 @@ def benchmark(tasks: list[str] | tuple[str, ...], seeds: int = 10, fps: int = 30
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("tasks", nargs="*", default=list(TASKS_A))
+    parser.add_argument("tasks", nargs="*", default=task_names())
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--fps", type=int, default=30)
     parser.add_argument("--robot", default=None, help="only this robot (default: every robot the task supports)")

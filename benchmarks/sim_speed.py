@@ -1,4 +1,4 @@
-"""Simulation speed: physics steps/s, IK ms per control tick, render ms per camera frame (medians).
+"""Simulation speed: physics steps/s, IK ms per control tick, render ms per camera frame, demo recording frames/s.
 
 Run: ``MUJOCO_GL=egl python benchmarks/sim_speed.py [--robot aloha|mobile_aloha|all] [--task NAME]``.
 Without ``--task`` it uses a built-in one-box scene; with it, a registered task's scene.
@@ -94,6 +94,8 @@ def main() -> None:
     p.add_argument("--robot", default="all", choices=["all", "aloha", "mobile_aloha"])
     p.add_argument("--task", default="bench_box", help=f"one of: {', '.join(task_names())}")
     p.add_argument("--fps", type=int, default=30)
+    p.add_argument("--demo-task", default="color_block_sorting", help="task whose scripted demos are recorded")
+    p.add_argument("--demo-frames", type=int, default=60, help="frames per recorded demo episode")
     args = p.parse_args()
     robots = ["aloha", "mobile_aloha"] if args.robot == "all" else [args.robot]
     for robot in robots:
@@ -108,6 +110,12 @@ def main() -> None:
             small, large = render_ms(env, 224, cam), render_ms(env, 448, cam)
             print(f"  render {cam}: {small:.1f} ms @224x224, {large:.1f} ms @448x448")
         env.close()
+    # Recording: the scripted expert, three 224² cameras rendered per frame, LeRobot + MCAP save.
+    from record_speed import bench_demos
+
+    r = bench_demos(args.demo_task, 224, args.demo_frames, 3, "libsvtav1")
+    print(f"demo recording ({args.demo_task}, aloha, 3 cameras @224x224): rollout+render {r['rollout']:.1f} "
+          f"frames/s | save {r['save']:.1f} frames/s | end to end {r['end_to_end']:.1f} frames/s")
 
 
 if __name__ == "__main__":

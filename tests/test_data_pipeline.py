@@ -291,7 +291,7 @@ def test_multimodal_mix_is_nine_to_one(training_set, config):
 
 
 def test_loader_workers_shard_the_same_stream(source, config):
-    ts = TrainingSet([source], config, PipelineConfig(seed=2, multimodal_ratio=0.5))
+    ts = TrainingSet([source], config, PipelineConfig(seed=4, multimodal_ratio=0.5))
     data = WallDataset(ts, SequenceBuilder(config), bridge=BridgeGenerator(config))
     single = [s for s, _ in zip(data, range(4))]
     assert {bool(s.action_mask.any()) for s in single} == {True, False}  # both kinds in the stream

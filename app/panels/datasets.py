@@ -12,15 +12,12 @@ NONE = "(none)"
 def datasets_markdown(summaries) -> str:
     if not summaries:
         return "_No datasets yet: record an episode._"
-    rows = ["| dataset | robot | episodes | frames | success | status |", "|---|---|---|---|---|---|"]
-    for d in summaries:
-        if d.broken:
-            rows.append(f"| `{d.name}` | | | | | **broken**: {d.reason[:160]} |")
-        else:
-            rows.append(
-                f"| `{d.name}` | {d.robot} | {d.total_episodes} | {d.total_frames} | {100 * d.success_rate:.0f}% | ok |"
-            )
-    return "\n".join(rows)
+    ok = [d for d in summaries if not d.broken]
+    rows = ["| dataset | robot | episodes | frames | success |", "|---|---|---|---|---|"]
+    rows += [f"| `{d.name}` | {d.robot} | {d.total_episodes} | {d.total_frames} | {100 * d.success_rate:.0f}% |" for d in ok]
+    text = "\n".join(rows) if ok else "_No readable datasets._"
+    broken = [f"- &#9888; `{d.name}` is **broken**: {d.reason[:200]}" for d in summaries if d.broken]
+    return text + ("\n\n" + "\n".join(broken) if broken else "")
 
 
 def episodes_markdown(summary) -> str:

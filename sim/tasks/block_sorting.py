@@ -13,7 +13,16 @@ from sim import scene
 from sim.tasks import objects, predicates
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
 from sim.tasks.placement import scatter
-from sim.tasks.primitives import PickPlaceParams, PlannedExpert, arm_frames, base_point, home_both, ready_both, transfer_plan, with_retreats
+from sim.tasks.primitives import (
+    PickPlaceParams,
+    PlannedExpert,
+    arm_frames,
+    base_point,
+    home_both,
+    ready_both,
+    transfer_plan,
+    with_retreats,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco

@@ -13,7 +13,16 @@ from sim import scene
 from sim.tasks import objects, predicates
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
 from sim.tasks.placement import scatter
-from sim.tasks.primitives import PickPlaceParams, PlannedExpert, arm_frames, base_point, home_both, ready_both, transfer_plan, with_retreats
+from sim.tasks.primitives import (
+    PickPlaceParams,
+    PlannedExpert,
+    arm_frames,
+    base_point,
+    home_both,
+    ready_both,
+    transfer_plan,
+    with_retreats,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco
@@ -73,7 +82,7 @@ class ColorBlockSorting(Task):
     def instruction(self, layout: Layout) -> Instruction:
         return Instruction(
             goal="Put each colored block on the patch of the same color.",
-            steps=tuple(f"Place the {c} block on the {c} patch." for c in COLORS) + ("Return both arms to their rest pose.",),
+            steps=(*(f"Place the {c} block on the {c} patch." for c in COLORS), "Return both arms to their rest pose."),
             paraphrases=(
                 "Sort the red, green and blue blocks onto their matching colored squares.",
                 "Move every block onto the patch that has its color.",

@@ -14,7 +14,16 @@ from sim import scene
 from sim.tasks import objects, predicates
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
 from sim.tasks.placement import scatter
-from sim.tasks.primitives import PickPlaceParams, PlannedExpert, arm_frames, base_point, home_both, ready_both, transfer_plan, with_retreats
+from sim.tasks.primitives import (
+    PickPlaceParams,
+    PlannedExpert,
+    arm_frames,
+    base_point,
+    home_both,
+    ready_both,
+    transfer_plan,
+    with_retreats,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco
@@ -78,7 +87,11 @@ class FruitSorting(Task):
         fruit, tray = layout.params["target"], layout.params["target_tray"]
         return Instruction(
             goal=f"Put the {fruit} into the {tray} tray.",
-            steps=(f"Pick up the {fruit}.", f"Place the {fruit} in the {tray} tray.", "Return both arms to their rest pose."),
+            steps=(
+                f"Pick up the {fruit}.",
+                f"Place the {fruit} in the {tray} tray.",
+                "Return both arms to their rest pose.",
+            ),
             paraphrases=(
                 f"Pick up the {fruit} and drop it in the {tray} tray.",
                 f"Move the {fruit} into the {tray} tray.",

@@ -186,7 +186,8 @@ def add_sphere(
     contact: Contact = GRIPPABLE,
 ) -> mujoco.MjsBody:
     body = _body(parent, name, pos, 0.0, free, mass)
-    _geom(body, f"{name}/sphere", mujoco.mjtGeom.mjGEOM_SPHERE, [radius], color(rgba), contact, mass=mass if free else None)
+    _geom(body, f"{name}/sphere", mujoco.mjtGeom.mjGEOM_SPHERE, [radius], color(rgba), contact,
+          mass=mass if free else None)
     if free:
         _inertial(body, mass, [0.8 * radius] * 3)  # a box of equal inertia is ~0.8 r wide
     return body
@@ -273,7 +274,8 @@ def add_patch(
     ``pos`` is a point on the surface; the patch is drawn just above it.
     """
     body = _body(parent, name, [pos[0], pos[1], float(pos[2]) + thickness / 2 + 1e-4], yaw, False, None)
-    _geom(body, f"{name}/patch", mujoco.mjtGeom.mjGEOM_BOX, [half_size[0], half_size[1], thickness / 2], color(rgba), None)
+    size = [half_size[0], half_size[1], thickness / 2]
+    _geom(body, f"{name}/patch", mujoco.mjtGeom.mjGEOM_BOX, size, color(rgba), None)
     return body
 
 

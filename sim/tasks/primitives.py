@@ -355,6 +355,10 @@ class ScriptedExpert(Expert):
     home: dict[str, Setpoint] = field(default_factory=dict)
     _runners: dict[str, _ArmRunner] = field(init=False, default_factory=dict)
     _sp: dict[str, Setpoint] = field(init=False, default_factory=dict)
+    # Lift and head are absolute in the action: hold what they were at the start (re-reading the
+    # measured value every tick would let a sagging servo drift).
+    _lift: float = field(init=False, default=0.0)
+    _head: np.ndarray = field(init=False, default_factory=lambda: np.zeros(2))
 
     def __post_init__(self) -> None:
         unknown = set(self.scripts) - set(ARMS)
@@ -368,6 +372,8 @@ class ScriptedExpert(Expert):
             opening = float(view.gripper_opening(arm))
             self._sp[arm] = Setpoint(np.array(pos, dtype=float), np.array(rot, dtype=float), opening)
             self.home.setdefault(arm, self._sp[arm].copy())
+        self._lift = float(view.lift_height())
+        self._head = np.asarray(view.head_angles(), dtype=float).copy()
 
     def act(self, view: "SimView") -> np.ndarray:
         if not self._sp:
@@ -378,8 +384,8 @@ class ScriptedExpert(Expert):
         target = WholeBodyTarget(
             arms={arm: EETarget(sp.pos, sp.rot, sp.gripper) for arm, sp in self._sp.items()},
             base_vel=np.zeros(3),
-            lift=float(view.lift_height()),
-            head=np.asarray(view.head_angles(), dtype=float),
+            lift=self._lift,
+            head=self._head,
         )
         return target_to_action(target, cur, view.robot.dof_mask)
 

@@ -15,6 +15,8 @@ import numpy as np
 from sim import scene
 from sim.tasks import objects, predicates
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
+from sim.tasks.carry import body_origin, carry_target
+from sim.tasks.placement import scatter
 from sim.tasks.primitives import (
     OPEN,
     ArmFrame,
@@ -78,11 +80,10 @@ class RingStacking(Task):
         ws = scene.WORKSPACE
         # The pole stands mid-table so that the arm on the ring's side reaches both.
         pole = np.array([rng.uniform(ws.x[0] + 0.08, ws.x[1] - 0.05), rng.uniform(-0.06, 0.06)])
-        side = rng.choice([-1.0, 1.0])
-        for _ in range(200):
-            ring = np.array([rng.uniform(ws.x[0] + 0.03, ws.x[1] - 0.03), side * rng.uniform(0.1, 0.2)])
-            if np.linalg.norm(ring - pole) > RING_RADIUS + POLE_BASE_RADIUS + 0.03:
-                break
+        # The ring lies on one side (either), clear of the pole's base.
+        ys = (0.1, 0.2) if rng.random() < 0.5 else (-0.2, -0.1)
+        ring = scatter(rng, 1, [ws.x[0] + 0.03, ys[0]], [ws.x[1] - 0.03, ys[1]],
+                       min_dist=RING_RADIUS + POLE_BASE_RADIUS + 0.03, avoid=[pole])[0]
         return Layout(
             seed,
             {
@@ -148,8 +149,11 @@ class RingStacking(Task):
             arm, _ = best_arm(frames, [base_point(view, ring_w), pole])
             frame = frames[arm]
             grip_b, yaw = _grip_side(view, frame, ring_w)
-            above_pole = _carry(arm, "ring", pole + [0.0, 0.0, 0.05])
-            around_pole = _carry(arm, "ring", pole - [0.0, 0.0, 0.035])
+            def tip(v: "SimView") -> np.ndarray:
+                return np.array([pole_w[0], pole_w[1], top])
+
+            above_pole = carry_target(arm, body_origin("ring"), tip, offset=(0.0, 0.0, 0.05))
+            around_pole = carry_target(arm, body_origin("ring"), tip, offset=(0.0, 0.0, -0.035))
             segments = [
                 *pick(grip_b, top_down_rot(yaw), GRASP),
                 Move(lambda v: np.asarray(v.ee_pose_base(arm)[0]) + [0.0, 0.0, top - z + 0.03], None, speed=0.3),
@@ -179,13 +183,3 @@ def _grip_side(view: "SimView", frame: ArmFrame, ring_world: np.ndarray) -> tupl
         options.append((frame.reach(point) + 0.05 * abs(yaw - frame.yaw_at(point)), point, yaw))
     _, point, yaw = min(options, key=lambda o: o[0])
     return point, float(yaw)
-
-
-def _carry(arm: str, body: str, goal_base: np.ndarray):
-    """Target callable: where the EE goes so that ``body``'s origin reaches ``goal_base``."""
-
-    def fn(view: "SimView") -> np.ndarray:
-        ee = np.asarray(view.ee_pose_base(arm)[0], dtype=float)
-        return ee + goal_base - base_point(view, view.body_pos(body))
-
-    return fn

@@ -87,7 +87,11 @@ class SwitchPressing(Task):
         c = layout.params["color"]
         return Instruction(
             goal=f"Press the {c} light switch.",
-            steps=(f"Move the gripper over the {c} switch.", "Press the switch down.", "Return both arms to their rest pose."),
+            steps=(
+                f"Move the gripper over the {c} switch.",
+                "Press the switch down.",
+                "Return both arms to their rest pose.",
+            ),
             paraphrases=(
                 f"Turn on the {c} switch by pressing it.",
                 f"Reach the {c} light switch and push it down.",

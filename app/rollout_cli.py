@@ -1,0 +1,136 @@
+"""CLI wiring of ``wall-studio eval``, ``wall-studio ask`` and ``wall-studio serve-policy``.
+
+``app/cli.py`` calls :func:`add_rollout_parsers` (or the three ``add_*_parser`` functions) on its
+subparsers; every handler imports what it needs lazily.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from app.eval import EvalConfig, evaluate, format_table, write_report
+
+    cfg = EvalConfig(checkpoint=args.checkpoint, tasks=tuple(args.task), episodes=args.episodes, robot=args.robot,
+                     seed=args.seed, fps=args.fps, image_size=(args.image_size, args.image_size),
+                     max_steps=args.max_steps, workers=args.workers, smooth=not args.raw,
+                     latency_s=args.latency, source=args.source)
+
+    def progress(r: dict) -> None:
+        print(f"  {r['task']} seed {r['seed']}: progress {r['progress']:.0f}%  success {r['success']}  "
+              f"steps {r['steps']}  latency {r['latency_s']['median'] or 0:.3f} s", flush=True)
+
+    report = evaluate(cfg, progress=progress)
+    print(format_table(report))
+    if args.json:
+        print(f"wrote {write_report(report, args.json)}")
+    return 0
+
+
+def cmd_ask(args: argparse.Namespace) -> int:
+    from app.ask import ask_files
+
+    result = ask_files(args.checkpoint, args.image, args.question, args.max_new_tokens, args.out)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(result["text"])
+        for g in result["groundings"]:
+            print(f"  {g['kind']} {g['coords']}")
+        if result.get("written"):
+            print(f"drawn on {result['written']}")
+    return 0
+
+
+def cmd_serve_policy(args: argparse.Namespace) -> int:
+    import torch
+
+    from policy.inference import InferenceConfig, load_policy
+    from policy.serving import PolicyServer
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    policy = load_policy(args.checkpoint, InferenceConfig(device=args.device, source=args.source))
+    server = PolicyServer(policy, args.host, args.port)
+    print(f"policy server: ws://{args.host}:{args.port}  ({policy.metadata['checkpoint']})", flush=True)
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: listening on {args.host}: other machines on the network can query the policy", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+_CKPT_HELP = "a checkpoint folder, or a run dir (meaning its latest checkpoint)"
+
+
+def add_eval_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("eval", help="headless rubric-scored rollouts of a checkpoint")
+    p.add_argument("--checkpoint", required=True, help=_CKPT_HELP)
+    p.add_argument("--task", action="append", required=True, help="task to evaluate (repeatable)")
+    p.add_argument("--episodes", type=int, default=10, help="seeded episodes per task")
+    p.add_argument("--robot", default="aloha")
+    p.add_argument("--seed", type=int, default=0, help="episode i uses layout seed SEED + i")
+    p.add_argument("--fps", type=int, default=30)
+    p.add_argument("--image-size", type=int, default=224)
+    p.add_argument("--max-steps", type=int, default=None, help="cap on control ticks (default: the task's)")
+    p.add_argument("--workers", type=int, default=None, help="parallel processes (default: min(cores, episodes); 0: inline)")
+    p.add_argument("--latency", type=float, default=None, help="fixed policy latency [s] (default: measured)")
+    p.add_argument("--raw", action="store_true", help="execute chunks raw, without ruckig smoothing")
+    p.add_argument("--source", default=None, help="dataset whose state statistics to use (multi-dataset runs)")
+    p.add_argument("--json", default=None, metavar="OUT", help="write the full report (per-episode timelines) here")
+    p.set_defaults(func=cmd_eval)
+    return p
+
+
+def add_ask_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("ask", help="ask the model a question about images (text answer, groundings drawn)")
+    p.add_argument("--checkpoint", required=True, help=_CKPT_HELP)
+    p.add_argument("--image", action="append", required=True, help="image file (repeatable; named by its stem)")
+    p.add_argument("--question", required=True)
+    p.add_argument("--max-new-tokens", type=int, default=64)
+    p.add_argument("--out", default=None, help="folder for the image with the answer's points / boxes drawn")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_ask)
+    return p
+
+
+def add_serve_policy_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("serve-policy", help="serve a checkpoint over websocket + msgpack (openpi style)")
+    p.add_argument("--checkpoint", required=True, help=_CKPT_HELP)
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--device", default="auto")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--source", default=None, help="dataset whose state statistics to use (multi-dataset runs)")
+    p.set_defaults(func=cmd_serve_policy)
+    return p
+
+
+def add_rollout_parsers(sub) -> None:
+    add_eval_parser(sub)
+    add_ask_parser(sub)
+    add_serve_policy_parser(sub)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m app.rollout_cli eval ...``: what the browser's background evaluations run."""
+    import sys
+
+    from app.errors import user_errors
+
+    parser = argparse.ArgumentParser(prog="wall-studio")
+    add_rollout_parsers(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except user_errors() as exc:
+        print(f"wall-studio {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

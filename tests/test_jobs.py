@@ -1,0 +1,135 @@
+"""Training jobs: launch a real trainer process, follow it, cancel it, survive a server restart."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from app.errors import AppError
+from app.jobs import DB_FILE, JobRegistry, TrainJobSpec, child_of, is_our_process, tail_lines
+from train_fixtures import copy_dataset, subprocess_env, tiny_dataset
+
+QUICK = ("--tokenizer-steps", "20")
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("jobs_data")
+    copy_dataset(tiny_dataset(tmp_path_factory.mktemp("jobs_src")), root)
+    return root
+
+
+def _spec(name: str, steps: int, **kw) -> TrainJobSpec:
+    return TrainJobSpec(datasets=("aloha_block_sorting",), name=name, steps=steps, batch_size=1, save_every=2,
+                        mm_ratio=0.0, grad_share_every=0, extra=QUICK, **kw)
+
+
+def _wait(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.2)
+
+
+def test_names_cannot_escape_the_data_dir(tmp_path):
+    for bad in ("../x", "a/b", "", ".hidden", "x" * 80):
+        with pytest.raises(AppError, match="invalid"):
+            child_of(tmp_path, bad, "dataset")
+    with pytest.raises(AppError, match="choices: co-training, flow-only, stop-gradient"):
+        TrainJobSpec(datasets=("d",), strategy="both")
+    spec = TrainJobSpec(datasets=("d",), strategy="stop-gradient", tokenizer="fast", loss="velocity", init="runs/a")
+    (tmp_path / "runs" / "a").mkdir(parents=True)
+    args = spec.trainer_args(tmp_path, tmp_path / "runs" / "r")
+    assert "--stop-gradient" in args and args[args.index("--tokenizer") + 1] == "fast"
+    assert args[args.index("--init") + 1] == str((tmp_path / "runs" / "a").resolve())
+    with pytest.raises(AppError, match="leaves the data folder"):
+        TrainJobSpec(datasets=("d",), init="../../etc").trainer_args(tmp_path, tmp_path / "r")
+
+
+@pytest.mark.timeout(300)
+def test_job_lifecycle_progress_cancel_restart(data_dir, monkeypatch):
+    for key, value in subprocess_env().items():
+        monkeypatch.setenv(key, value)
+    registry = JobRegistry(data_dir, python=sys.executable)
+    short = registry.launch(_spec("short", steps=3))
+    long = registry.launch(_spec("long", steps=500, strategy="flow-only"))
+    bad = registry.launch(TrainJobSpec(datasets=("missing_dataset",), name="bad", steps=2))
+    assert {j.status for j in (short, long, bad)} == {"running"} and long.pid and is_our_process(long.pid, long.argv)
+    with pytest.raises(AppError, match="exists already"):
+        registry.launch(_spec("short", steps=3))
+
+    _wait(lambda: registry.refresh(long.id).step >= 1, 240, "the long job's first step")
+    job = registry.refresh(long.id)
+    assert 0 < job.progress < 1 and job.eta_seconds() is not None
+
+    # "Server restart": a new registry on the same folder, with no child handles, finds the jobs.
+    registry.close()
+    restarted = JobRegistry(data_dir, python=sys.executable)
+    assert long.id in [j.id for j in restarted.reattach()]
+    assert restarted.get(long.id).status == "running"
+
+    _wait(lambda: restarted.refresh(short.id).status != "running", 240, "the short job to finish")
+    done = restarted.get(short.id)
+    assert done.status == "done" and done.step == 3
+    assert [p.name for p in restarted.checkpoints(short.id)] == ["step_000002", "step_000003"]
+
+    _wait(lambda: restarted.refresh(bad.id).status != "running", 120, "the bad job to exit")
+    failed = restarted.get(bad.id)
+    assert failed.status == "failed" and "missing_dataset" in failed.error  # its last log lines
+
+    cancelled = restarted.cancel(long.id)
+    assert cancelled.status == "cancelled" and not is_our_process(long.pid, long.argv)
+    with pytest.raises(AppError, match="not running"):
+        restarted.cancel(long.id)
+    restarted.close()
+
+
+def test_dead_job_is_marked_failed_on_restart(data_dir):
+    """A job whose process died while no server watched it: failed, with its last log lines."""
+    import subprocess
+
+    registry = JobRegistry(data_dir)
+    run = data_dir / "runs" / "ghost"
+    run.mkdir(parents=True)
+    (run / "train.log").write_text("step 1/10 loss 0.5\nRuntimeError: out of memory\n")
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    with sqlite3.connect(data_dir / DB_FILE) as db:
+        db.execute("INSERT INTO jobs (name, config, argv, status, pid, run_dir, log_path, total_steps, created) "
+                   "VALUES ('ghost', '{}', '[\"python\", \"-m\", \"policy.train\"]', 'running', ?, ?, ?, 10, ?)",
+                   (proc.pid, str(run), str(run / "train.log"), time.time()))
+    registry.close()
+    restarted = JobRegistry(data_dir)
+    ghost = next(j for j in restarted.jobs() if j.name == "ghost")
+    assert ghost.status == "failed" and "out of memory" in ghost.error
+    restarted.close()
+
+
+def test_cli_jobs_list_and_show(data_dir, capsys):
+    import argparse
+
+    from app.jobs import add_jobs_parser
+
+    parser = argparse.ArgumentParser()
+    add_jobs_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["jobs", "list", "--json", "--data", str(data_dir)])
+    assert args.func(args) == 0
+    listed = json.loads(capsys.readouterr().out)
+    registry = JobRegistry(data_dir)
+    assert [j["id"] for j in listed] == [j.id for j in registry.jobs()]
+    registry.close()
+    args = parser.parse_args(["jobs", "show", "999", "--data", str(data_dir)])
+    with pytest.raises(AppError, match="no job 999"):
+        args.func(args)
+
+
+def test_tail_lines_keeps_the_last_progress_state(tmp_path):
+    log = tmp_path / "log"
+    log.write_bytes(b"a\nprogress 1%\rprogress 50%\rprogress 99%\nb\n")
+    assert tail_lines(log, 5) == ["a", "progress 99%", "b"]
+    assert tail_lines(log, 1) == ["b"] and tail_lines(tmp_path / "absent") == []

@@ -1,0 +1,254 @@
+"""The trainer: overfitting, checkpoints, exact resume after kill -9, torchrun, gradient shares, inference."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from policy.errors import PolicyError
+from policy.train import checkpoint as ckpt
+from policy.train.cli import add_train_arguments, config_from_args
+from policy.train.config import TrainConfig
+from policy.train.grad_share import gradient_shares, term_weights, vl_expert_params
+from policy.train.metrics import MetricsWriter, read_metrics, truncate_after
+from policy.train.trainer import train
+from train_fixtures import subprocess_env, tiny_dataset
+
+REPO = Path(__file__).resolve().parent.parent
+FAST = dict(preset="debug", tokenizer_steps=20, mm_ratio=0.0, grad_share_every=0, batch_size=2)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    return tiny_dataset(tmp_path_factory.mktemp("train_data"))
+
+
+@pytest.fixture
+def one_thread():
+    """In-process runs use one thread, like the subprocesses they are compared with (bit-equal sums)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "policy.train", *args, "--no-progress"]
+
+
+def _args(dataset: Path, out: Path, steps: int, save_every: int, **extra) -> list[str]:
+    opts = {**FAST, **extra}
+    argv = ["--dataset", str(dataset), "--out", str(out), "--steps", str(steps), "--save-every", str(save_every)]
+    for key, value in opts.items():
+        argv += [f"--{key.replace('_', '-')}", str(value)]
+    return argv
+
+
+# -- pure pieces ----------------------------------------------------------------------------------
+
+
+def test_config_validation_names_choices(tmp_path):
+    with pytest.raises(PolicyError, match="presets: "):
+        TrainConfig(datasets=("x",), out=str(tmp_path), preset="nope")
+    with pytest.raises(PolicyError, match="choices: action, velocity"):
+        TrainConfig(datasets=("x",), out=str(tmp_path), loss="x-space")
+    with pytest.raises(PolicyError, match="pick one"):
+        TrainConfig(datasets=("x",), out=str(tmp_path), flow_only=True, stop_gradient=True)
+    saved = TrainConfig(datasets=("x",), out=str(tmp_path), lr=1e-4)
+    with pytest.raises(PolicyError, match="lr: saved 0.0001, given 0.001"):
+        saved.resumed_with({"lr": 1e-3})
+    assert saved.resumed_with({"save_every": 7, "lr": 1e-4}).save_every == 7
+
+
+def test_cli_maps_ablation_switches(tmp_path):
+    import argparse
+
+    parser = add_train_arguments(argparse.ArgumentParser())
+    args = parser.parse_args(["--dataset", "a", "--dataset", "b", "--out", str(tmp_path), "--flow-only",
+                              "--tokenizer", "fast", "--loss", "velocity", "--lr", "3e-4"])
+    config, given = config_from_args(args)
+    assert config.datasets == ("a", "b") and config.flow_only and not config.stop_gradient
+    assert (config.tokenizer, config.loss, config.lr, config.strategy) == ("fast", "velocity", 3e-4, "flow-only")
+    assert "steps" not in given  # defaults are not "given", so --resume can tell them apart
+    model_cfg = config.model_config(__import__("policy").WallOSSConfig.preset("debug"))
+    assert model_cfg.loss.flow_only and model_cfg.flow.loss == "velocity"
+
+
+def test_metrics_truncate_drops_redone_steps_and_torn_lines(tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    with MetricsWriter(path) as w:
+        for step in range(1, 6):
+            w.write({"step": step, "loss": float(step), "nan": float("nan")})
+    with path.open("a") as f:
+        f.write('{"step": 6, "lo')  # killed mid-write
+    assert [r["step"] for r in read_metrics(path)] == [1, 2, 3, 4, 5]
+    assert read_metrics(path)[0]["nan"] is None
+    assert truncate_after(path, 3) == 2
+    assert [r["step"] for r in read_metrics(path)] == [1, 2, 3]
+
+
+def test_interrupted_save_leaves_previous_checkpoint(tmp_path):
+    """A kill during a save (tmp folder half written, never renamed) changes nothing visible."""
+    first = ckpt.SavePlan(tmp_path, 2)
+    first.prepare()
+    (first.tmp / ckpt.TRAINER_FILE).write_text(json.dumps({"format": ckpt.FORMAT, "step": 2, "world_size": 1}))
+    first.commit()
+    broken = ckpt.SavePlan(tmp_path, 4)
+    broken.prepare()
+    (broken.tmp / "optimizer.rank0.safetensors").write_bytes(b"partial")
+    assert ckpt.latest_checkpoint(tmp_path) == first.final.resolve()
+    assert [p.name for p in ckpt.list_checkpoints(tmp_path)] == ["step_000002"]
+    broken.prepare()  # the next attempt clears the stale folder
+    assert not any(broken.tmp.iterdir())
+    (tmp_path / ckpt.LATEST).write_text("../../etc\n")  # a pointer outside the run is ignored
+    assert ckpt.latest_checkpoint(tmp_path) == first.final
+
+
+def test_rng_state_round_trips_through_safetensors_and_json(tmp_path):
+    from policy.train.state_io import load_state, save_state
+
+    torch.manual_seed(3)
+    np.random.seed(3)
+    save_state(ckpt.rng_state(), tmp_path / "rng")
+    expected = (torch.rand(3), np.random.rand(3), __import__("random").random())
+    torch.manual_seed(99)
+    np.random.seed(99)
+    ckpt.set_rng_state(load_state(tmp_path / "rng"))
+    got = (torch.rand(3), np.random.rand(3), __import__("random").random())
+    assert torch.equal(expected[0], got[0]) and np.array_equal(expected[1], got[1]) and expected[2] == got[2]
+
+
+def test_gradient_shares_follow_the_ablations():
+    """Shares sum to 1; stop-gradient gives flow share 0 on the VL expert, flow-only gives act-CE 0."""
+    from policy import WallOSSConfig
+    from policy.model import WallOSS
+    from policy.sequence import SequenceBuilder
+    from model_fixtures import make_batch
+
+    torch.manual_seed(0)
+    config = WallOSSConfig.preset("debug")
+    model = WallOSS(config)
+    batch = make_batch(SequenceBuilder(config))  # an action sample and a grounding (multimodal) sample
+    losses = model.compute_loss(batch)
+    shares = gradient_shares(losses, term_weights(config.loss), vl_expert_params(model))
+    total = sum(shares[f"grad_share_{t}"] for t in ("flow", "act_ce", "mm_ce"))
+    assert total == pytest.approx(1.0)
+    assert min(shares["grad_share_flow"], shares["grad_share_act_ce"], shares["grad_share_mm_ce"]) > 0
+    losses["loss"].backward()  # the graph survived the per-term passes
+
+    for field, zero in (("stop_gradient", "grad_share_flow"), ("flow_only", "grad_share_act_ce")):
+        cfg = config.replace(loss=config.loss.__class__(**{**config.loss.__dict__, field: True}))
+        model.config = cfg
+        shares = gradient_shares(model.compute_loss(batch), term_weights(cfg.loss), vl_expert_params(model))
+        assert shares[zero] == 0.0 and sum(shares[f"grad_share_{t}"] for t in ("flow", "act_ce", "mm_ce")) == pytest.approx(1.0)
+
+
+# -- training runs --------------------------------------------------------------------------------
+
+
+@pytest.mark.timeout(240)
+def test_overfit_debug_preset_drops_flow_loss_10x(dataset, tmp_path, one_thread):
+    """Few hundred-ish CPU steps on one 16-frame episode: the flow loss falls at least tenfold."""
+    out = tmp_path / "overfit"
+    config = TrainConfig(datasets=(str(dataset),), out=str(out), steps=120, save_every=1000, lr=1e-3,
+                         warmup_steps=10, **{**FAST, "batch_size": 8})
+    train(config, progress=False)
+    flow = [r["flow"] for r in read_metrics(out / "metrics.jsonl")]
+    assert len(flow) == 120
+    first, last = float(np.mean(flow[:5])), float(np.mean(flow[-10:]))
+    assert last * 10 <= first, f"flow loss {first:.4f} -> {last:.4f}"
+
+
+@pytest.mark.timeout(300)
+def test_resume_after_kill9_reproduces_losses_then_infers(dataset, tmp_path, one_thread):
+    steps = 6
+    ref = tmp_path / "ref"
+    train(TrainConfig(datasets=(str(dataset),), out=str(ref), steps=steps, save_every=2,
+                      **{**FAST, "grad_share_every": 3}), progress=False)
+    expected = read_metrics(ref / "metrics.jsonl")
+
+    run = tmp_path / "killed"
+    proc = subprocess.Popen(_cli(*_args(dataset, run, steps, 2, grad_share_every=3)), cwd=REPO, env=subprocess_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 200
+        while not (run / ckpt.CHECKPOINTS / "step_000002").is_dir():
+            assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+            assert time.monotonic() < deadline, "no checkpoint appeared"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    resumed_from = ckpt.latest_checkpoint(run)
+    assert resumed_from is not None and int(resumed_from.name.split("_")[1]) < steps
+
+    summary = train(TrainConfig.from_dict({**ckpt.open_checkpoint(resumed_from).meta["train_config"]}),
+                    resume=True, given={"out": str(run)}, progress=False)
+    got = read_metrics(run / "metrics.jsonl")
+    assert [r["step"] for r in got] == list(range(1, steps + 1))
+    for key in ("loss", "flow", "act_ce", "grad_norm", "lr"):
+        np.testing.assert_allclose([r[key] for r in got], [r[key] for r in expected], rtol=1e-5, atol=1e-7,
+                                   err_msg=key)
+    assert got[2]["grad_share_flow"] == pytest.approx(expected[2]["grad_share_flow"], rel=1e-4)
+    assert json.loads((run / "status.json").read_text())["state"] == "done"
+
+    # Inference from the final checkpoint: weights + tokenizer + stats are all in it.
+    from policy.data.normalize import load_stats, unnormalize
+    from policy.data.pipeline import ACTION_STATS, PipelineConfig, TrainingSet, WallDataset
+    from policy.model import WallOSS
+    from policy.sequence import SequenceBuilder
+    from policy.tokenizer import load_action_tokenizer
+    from policy.train.data import open_sources
+
+    final = ckpt.open_checkpoint(Path(summary["checkpoint"]))
+    assert final.step == steps
+    model = WallOSS.from_pretrained(final.model_dir).eval()
+    stats = load_stats(final.stats_path)
+    tokenizer = load_action_tokenizer(final.tokenizer_dir)
+    assert model.config.action_vocab_size == tokenizer.vocab_size
+    tset = TrainingSet(open_sources([dataset]), model.config, PipelineConfig(multimodal_ratio=0.0, train=False), stats)
+    ds = WallDataset(tset, SequenceBuilder(model.config))
+    batch = ds.builder.collate([ds.action_sample(0, 3, np.random.default_rng(0))])
+    actions = model.sample_actions(batch, num_steps=4)
+    assert actions.shape == (1, model.config.action.horizon, 26) and torch.isfinite(actions).all()
+    robot_units = unnormalize(actions[0], stats[ACTION_STATS])
+    assert torch.isfinite(torch.as_tensor(robot_units)).all()
+
+
+def test_fresh_run_refuses_existing_run_dir(dataset, tmp_path):
+    run = tmp_path / "run"
+    plan = ckpt.SavePlan(run, 1)
+    plan.prepare()
+    (plan.tmp / ckpt.TRAINER_FILE).write_text(json.dumps({"format": ckpt.FORMAT, "step": 1, "world_size": 1}))
+    plan.commit()
+    with pytest.raises(PolicyError, match="pass --resume"):
+        train(TrainConfig(datasets=(str(dataset),), out=str(run), steps=2, **FAST), progress=False)
+
+
+@pytest.mark.timeout(300)
+def test_torchrun_two_processes_cpu(dataset, tmp_path):
+    run = tmp_path / "ddp"
+    torchrun = Path(sys.executable).with_name("torchrun")
+    cmd = [str(torchrun), "--nproc_per_node=2", "--master_port=0", "-m", "policy.train",
+           *_args(dataset, run, 2, 2, batch_size=1), "--no-progress"]
+    result = subprocess.run(cmd, cwd=REPO, env=subprocess_env(), capture_output=True, text=True, timeout=280)
+    assert result.returncode == 0, result.stderr[-3000:]
+    final = ckpt.latest_checkpoint(run)
+    assert final is not None and final.name == "step_000002"
+    meta = ckpt.open_checkpoint(final, world_size=2).meta
+    assert meta["world_size"] == 2
+    shards = [ckpt.open_checkpoint(final).optimizer_state(r)["muon"] for r in (0, 1)]
+    assert all(s["format"] == "dmuon-v1" for s in shards)
+    owned = [set(s["state"]) for s in shards]
+    assert owned[0] and owned[1] and not owned[0] & owned[1]  # each matrix's momentum lives on one owner
+    assert len(read_metrics(run / "metrics.jsonl")) == 2

@@ -79,7 +79,7 @@ def cmd_model_info(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.server import serve
 
-    serve(host=args.host, port=args.port, data_dir=Path(args.data))
+    serve(host=args.host, port=args.port, data_dir=Path(args.data), open_browser=args.open)
     return 0
 
 
@@ -111,7 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080)
     p.add_argument("--data", default="wall_data", help="data folder (created if absent)")
+    p.add_argument("--open", action="store_true", help="open the page in this machine's browser")
     p.set_defaults(func=cmd_serve)
+
+    from app.rollout_cli import add_rollout_parsers
+
+    add_rollout_parsers(sub)  # eval, ask, serve-policy
     return parser
 
 

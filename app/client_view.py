@@ -18,6 +18,13 @@ from app.panels.teleop import TeleopPanel
 from app.scene_mirror import SceneMirror
 
 PANEL_EVERY = 4  # panels refresh every 4th scene tick (~7 Hz at 30 Hz)
+# (tab label, icon, module, class, studio attributes passed after ctx): panels built as
+# ``cls(ctx, *(getattr(studio, a) for a in attrs))`` and refreshed with the others.
+EXTRA_TABS = (
+    ("Train", "school", "app.panels.train", "TrainPanel", ("data_dir",)),
+    ("Rollouts", "player-track-next", "app.panels.rollouts", "RolloutsPanel", ()),
+    ("Ask", "message-question", "app.panels.ask", "AskPanel", ()),
+)
 
 
 class ClientView:
@@ -52,7 +59,25 @@ class ClientView:
                 self.review = ReviewPanel(self.ctx, on_live=self.set_live_visible, on_frame=self._frame_changed)
             with gui.add_folder("Annotate"):
                 self.annotate = AnnotatePanel(self.ctx, on_changed=self._annotation_changed, on_deleted=self._deleted)
-        self._panels = (self.control, self.recording, self.rubric, self.teleop)
+        self._panels = [self.control, self.recording, self.rubric, self.teleop]
+        for label, icon, module, cls, attrs in EXTRA_TABS:
+            with tabs.add_tab(label, icon=icon):
+                panel = self._optional_panel(module, cls, attrs)
+                if panel is not None:
+                    self._panels.append(panel)
+
+    def _optional_panel(self, module: str, cls: str, attrs: tuple[str, ...]):
+        """Panels other parts of the studio contribute; one that fails to build says why in its tab."""
+        import importlib
+        import traceback
+
+        try:
+            args = [getattr(self.studio, a) for a in attrs]
+            return getattr(importlib.import_module(module), cls)(self.ctx, *args)
+        except Exception as e:  # noqa: BLE001 - the rest of the page must still work
+            traceback.print_exc()
+            self.client.gui.add_markdown(f"_Unavailable: {type(e).__name__}: {e}_")
+            return None
 
     # -- coordination ------------------------------------------------------------------------------
 

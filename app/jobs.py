@@ -212,7 +212,7 @@ def tail_lines(path: Path, n: int = 20, max_bytes: int = 64_000) -> list[str]:
         f.seek(max(0, size - max_bytes))
         data = f.read().decode(errors="replace")
     # tqdm and other progress output use carriage returns; show the last state of each line.
-    lines = [line.rsplit("\r", 1)[-1] for line in data.splitlines()]
+    lines = [line.rstrip("\r").rsplit("\r", 1)[-1] for line in data.split("\n")]
     return [line for line in lines if line.strip()][-n:]
 
 

@@ -150,7 +150,12 @@ class PolicyWorker:
 
 
 class ThreadPolicy:
-    """The :class:`PolicyWorker` interface around an in-process policy answered on one thread."""
+    """The :class:`PolicyWorker` interface around an in-process policy answered on one thread.
+
+    ``policy`` is a :class:`policy.inference.Policy` or a :class:`policy.serving.PolicyClient`
+    (a remote ``wall-studio serve-policy``): both have ``metadata``, ``infer`` and ``answer``.
+    A remote connection that breaks ends the thread, which a rollout reports as a dead worker.
+    """
 
     def __init__(self, policy) -> None:
         self.policy = policy
@@ -158,6 +163,7 @@ class ThreadPolicy:
         self.requests: queue.Queue = queue.Queue()
         self.responses: queue.Queue = queue.Queue()
         self._ids = itertools.count(1)
+        self._reason = "policy thread stopped"
         self._thread = threading.Thread(target=self._run, name="wall-policy", daemon=True)
         self._thread.start()
 
@@ -168,6 +174,9 @@ class ThreadPolicy:
                 return
             try:
                 self.responses.put(_handle(self.policy, req))
+            except (ConnectionError, OSError) as exc:  # a remote policy went away: this worker is dead
+                self._reason = f"policy connection lost: {exc}"
+                return
             except Exception as exc:  # noqa: BLE001
                 _reply_error(self.responses, req.get("id"), exc)
 
@@ -194,7 +203,7 @@ class ThreadPolicy:
 
     @property
     def exit_reason(self) -> str:
-        return "policy thread stopped"
+        return self._reason
 
     def close(self) -> None:
         self.requests.put(None)

@@ -9,10 +9,11 @@ Two clocks:
 
 - ``realtime``: ticks are paced at the env's fps by the wall clock; a chunk becomes current on the
   first tick after it arrives (live browser rollouts).
-- ``virtual``: the sim runs as fast as it can, and a chunk becomes current at tick
-  ``t + ceil(latency * fps)`` with the measured (or a fixed) latency, exactly as if the sim had run
-  in real time meanwhile; when the current chunk is used up the loop waits for the policy (sim time
-  stands still). Results then do not depend on how busy the machine is (headless evaluation).
+- ``virtual``: sim time stands still while the policy computes a chunk; the chunk then becomes
+  current at tick ``t + ceil(latency * fps)`` with the measured (or a fixed) latency, the previous
+  chunk executing (or, when used up, holding its last row) meanwhile — what would have happened in
+  real time. With a fixed latency the result does not depend on how busy the machine is (headless
+  evaluation).
 
 Safety: a chunk with NaN/inf or targets beyond the robot's limits is rejected and the robot holds
 still until the next valid chunk; a worker that dies, errors or does not answer within
@@ -167,7 +168,8 @@ class Rollout:
                         latch=msg.get("id") is None)
             return
         latency = time.perf_counter() - req.t_obs
-        self.latency_est = latency if not self.chunks else 0.5 * (self.latency_est + latency)
+        planned = latency if self.config.latency_s is None or self.config.clock == "realtime" else self.config.latency_s
+        self.latency_est = planned if not self.chunks else 0.5 * (self.latency_est + planned)
         if self.config.clock == "realtime":
             self._activate(msg, req, latency)
         else:
@@ -200,7 +202,7 @@ class Rollout:
     # -- ticking -----------------------------------------------------------------------------------
 
     def _wait_virtual(self) -> None:
-        """Virtual clock: nothing left to execute, so sim time waits for the policy."""
+        """Virtual clock: sim time waits for the pending reply (or a fault)."""
         t0 = time.perf_counter()
         while self.pending is not None and self.latched is None:
             self._receive(0.05)
@@ -212,12 +214,12 @@ class Rollout:
         chunk, and return the target to command now (the studio's control loop calls this)."""
         self._check_health()
         self._receive(0.0)
-        if self.config.clock == "virtual" and self.executor.remaining == 0 and self.pending is not None:
-            self._wait_virtual()
         self._activate_ready()
         if self._needs_request():
             self._request()
-            if self.config.clock == "virtual" and self.executor.chunk is None:
+            if self.config.clock == "virtual":
+                # Sim time stands still while the policy thinks; the reply then becomes current
+                # ceil(latency * fps) ticks after the observation, the old chunk running meanwhile.
                 self._wait_virtual()
                 self._activate_ready()
         try:

@@ -90,6 +90,9 @@ class Studio:
         self.errors: list[str] = []  # background-thread errors, newest last
         self.epoch = 0
         self.dataset_name: str | None = None  # user-chosen; None -> <robot>_<task>
+        # A policy driving the robot instead of the operator (set by the rollouts panel):
+        # ``driver.next_target(operator_target) -> WholeBodyTarget`` is asked once per tick.
+        self.driver = None
         self._closed = False
         task = config.task or self._first_task(config.robot)
         with self.loop.exclusive():
@@ -162,6 +165,9 @@ class Studio:
         view = env.view
         self.command.expire_drive(time.monotonic())
         target = self.command.snapshot()
+        driver = self.driver
+        if driver is not None:
+            target = driver.next_target(target)
         current = {arm: view.ee_pose_base(arm) for arm in ARMS}
         # The recorded action: the commanded absolute targets relative to the measured EE poses.
         action = target_to_action(target, current, env.robot.dof_mask)  # (26,)
@@ -411,9 +417,16 @@ class Studio:
     # -- datasets, review, annotation -------------------------------------------------------------
 
     def datasets(self):
+        """Every dataset under the data dir; one this studio is saving into may read as broken mid-save,
+        which is reported as such rather than as damage."""
         from app.datasets import scan
 
-        return scan(self.data_dir)
+        out = []
+        for d in scan(self.data_dir):
+            if d.broken and self.recording.is_busy(d.name):
+                d = replace(d, reason=f"an episode is being saved right now; refresh in a moment ({d.reason})")
+            out.append(d)
+        return out
 
     def dataset_path(self, name: str) -> Path:
         from collection.errors import CollectionError

@@ -97,8 +97,12 @@ def browser_rate(studio_cfg: StudioConfig, seconds: float) -> str:
             page = b.new_page(viewport={"width": 1000, "height": 700})
             page.goto(app.url)
             page.wait_for_selector("canvas", timeout=60_000)
-            time.sleep(3)
+            end = time.monotonic() + 60
+            while not any(v.mirror is not None for v in app.views.values()) and time.monotonic() < end:
+                time.sleep(0.2)
+            time.sleep(2)
             app.meter.reset()
+            app.studio.loop.meter.reset()
             views = list(app.views.values())
             before = sum(v.scene_updates for v in views)
             time.sleep(seconds)
@@ -117,9 +121,13 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--image-size", type=int, default=224, help="recorded camera frames")
     ap.add_argument("--panel-size", type=int, default=112, help="live camera panels")
-    ap.add_argument("--browser", action="store_true")
+    ap.add_argument("--browser", action="store_true", help="also measure with a headless chromium connected")
+    ap.add_argument("--browser-only", action="store_true")
     args = ap.parse_args()
     data = Path(tempfile.mkdtemp(prefix="wall_bench_"))
+    if args.browser_only:
+        print(browser_rate(StudioConfig(data_dir=data / "b", image_size=(64, 64), vcodec="h264", panel_size=96), args.seconds))
+        return
     cfg = StudioConfig(data_dir=data, image_size=(args.image_size, args.image_size), panel_size=args.panel_size,
                        camera_hz=30.0, vcodec="h264")
     studio = Studio(cfg)

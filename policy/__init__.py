@@ -11,6 +11,7 @@ from policy.config import (
     WallOSSConfig,
 )
 from policy.errors import PolicyError
+from policy.inference import InferenceConfig, Policy, load_policy
 from policy.model import LoadReport, WallOSS
 from policy.params import make_optimizers, param_counts, param_groups
 from policy.sequence import Sample, SequenceBuilder
@@ -27,6 +28,9 @@ from policy.tokenizer import (
 )
 
 __all__ = [
+    "InferenceConfig",
+    "Policy",
+    "load_policy",
     "ActionTokenizer",
     "FASTTokenizer",
     "RVQActionTokenizer",

@@ -248,3 +248,34 @@ def test_fixed_robot_has_no_base(studio):
             studio.configure(2, robot="r2d2")
     finally:
         studio.release_control(2)
+
+
+_KILLED_MID_EPISODE = """
+import os, sys
+from pathlib import Path
+from app.studio import Studio, StudioConfig
+s = Studio(StudioConfig(data_dir=Path(sys.argv[1]), image_size=(32, 48), vcodec="h264", threads=False))
+s.connect(1); s.take_control(1)
+s.start_recording(1); s.step(4); s.stop_recording(1).future.result(timeout=120)
+s.start_recording(1); s.step(6)
+os._exit(9)  # killed mid-episode: no cleanup of any kind
+"""
+
+
+def test_kill_mid_recording_loses_only_that_episode(tmp_path):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _KILLED_MID_EPISODE, str(tmp_path)], capture_output=True, timeout=240)
+    assert proc.returncode == 9, proc.stderr.decode()[-2000:]
+    s = Studio(StudioConfig(data_dir=tmp_path, **SMALL))
+    try:
+        (summary,) = s.datasets()
+        assert not summary.broken and summary.total_episodes == 1 and summary.episodes[0].length == 4
+        s.connect(1)
+        s.take_control(1)
+        s.start_recording(1)
+        s.step(3)
+        assert s.stop_recording(1).future.result(timeout=120).index == 1  # appends after the survivor
+    finally:
+        s.close()

@@ -263,6 +263,14 @@ def test_bridge_point_lies_on_the_object(source, config):
     kinds = {q.kind for q in qas}
     assert {"point", "box", "next_step", "progress", "which_object"} <= kinds
     mh, mw = model_image_size(64, 64, config)
+    points = {q.question.split(" the ")[1].split("?")[0]: parse_groundings(q.answer)[0].coords
+              for q in qas if q.kind == "point"}
+    boxes = {q.question.split(" of the ")[1].rstrip("."): parse_groundings(q.answer)[0].coords
+             for q in qas if q.kind == "box"}
+    assert boxes and set(boxes) <= set(points)
+    for name, (x1, y1, x2, y2) in boxes.items():  # the object's point lies inside its projected 3D box
+        x, y = points[name]
+        assert x1 - 1 <= x <= x2 + 1 and y1 - 1 <= y <= y2 + 1
     for q in qas:
         for g in parse_groundings(q.answer):
             xs, ys = g.coords[0::2], g.coords[1::2]
@@ -290,18 +298,26 @@ def test_multimodal_mix_is_nine_to_one(training_set, config):
     assert data.fallbacks == 0
 
 
-def test_loader_workers_shard_the_same_stream(source, config):
-    ts = TrainingSet([source], config, PipelineConfig(seed=4, multimodal_ratio=0.5))
-    data = WallDataset(ts, SequenceBuilder(config), bridge=BridgeGenerator(config))
-    single = [s for s, _ in zip(data, range(4))]
-    assert {bool(s.action_mask.any()) for s in single} == {True, False}  # both kinds in the stream
-    loader = make_loader(data, batch_size=1, num_workers=2, seed=5)
+def test_loader_workers_shard_the_same_stream(training_set, config):
+    single = [s for s, _ in zip(WallDataset(training_set, SequenceBuilder(config)), range(4))]
+    loader = make_loader(WallDataset(training_set, SequenceBuilder(config)), batch_size=1, num_workers=2, seed=5)
     # Worker w serves draws w, w + 2, ...; the loader interleaves workers, so the stream is unchanged.
     batches = [b for b, _ in zip(loader, range(4))]
     for s, b in zip(single, batches, strict=True):
         assert b.batch_size == 1
         np.testing.assert_array_equal(b.input_ids[0, : len(s.input_ids)].numpy(), s.input_ids)
         np.testing.assert_array_equal(b.actions[0].numpy(), s.actions)
+
+
+def test_spawned_worker_rebuilds_bridge_scenes(source, config):
+    ts = TrainingSet([source], config, PipelineConfig(seed=4, multimodal_ratio=0.5))
+    single = [s for s, _ in zip(WallDataset(ts, SequenceBuilder(config), bridge=BridgeGenerator(config)), range(3))]
+    assert {bool(s.action_mask.any()) for s in single} == {True, False}  # both kinds in the stream
+    data = WallDataset(ts, SequenceBuilder(config), bridge=BridgeGenerator(config))
+    batches = [b for b, _ in zip(make_loader(data, batch_size=1, num_workers=1, seed=5), range(3))]
+    for s, b in zip(single, batches, strict=True):
+        np.testing.assert_array_equal(b.input_ids[0, : len(s.input_ids)].numpy(), s.input_ids)
+        np.testing.assert_array_equal(b.labels[0, : len(s.labels)].numpy(), s.labels)
 
 
 def test_foreign_dataset_maps_euler_absolute_poses(foreign, tmp_path):

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import sqlite3
 import sys
 import time
@@ -55,17 +57,37 @@ def test_names_cannot_escape_the_data_dir(tmp_path):
 def test_job_lifecycle_progress_cancel_restart(data_dir, monkeypatch):
     for key, value in subprocess_env().items():
         monkeypatch.setenv(key, value)
+    import viser
+
+    from app.panels.common import PanelContext
+    from app.panels.train import TrainPanel
+
     registry = JobRegistry(data_dir, python=sys.executable)
     short = registry.launch(_spec("short", steps=3))
-    long = registry.launch(_spec("long", steps=500, strategy="flow-only"))
+    # The long job is launched from the Train panel, drawn into a real viser server's GUI.
+    server = viser.ViserServer(host="127.0.0.1", port=18000 + os.getpid() % 1000, verbose=False)
+    panel = TrainPanel(PanelContext(server, None), data_dir, registry)
+    assert list(panel.dataset_checks) == ["aloha_block_sorting"]
+    with pytest.raises(AppError, match="tick at least one dataset"):
+        panel.spec()
+    panel.dataset_checks["aloha_block_sorting"].value = True
+    panel.name.value, panel.steps.value, panel.batch.value, panel.strategy.value = "long", 500, 1, "flow-only"
+    spec = panel.spec()
+    assert spec.strategy == "flow-only" and spec.preset == "debug"
+    long = registry.launch(dataclasses.replace(spec, mm_ratio=0.0, extra=QUICK))
     bad = registry.launch(TrainJobSpec(datasets=("missing_dataset",), name="bad", steps=2))
     assert {j.status for j in (short, long, bad)} == {"running"} and long.pid and is_our_process(long.pid, long.argv)
     with pytest.raises(AppError, match="exists already"):
         registry.launch(_spec("short", steps=3))
 
-    _wait(lambda: registry.refresh(long.id).step >= 1, 240, "the long job's first step")
+    _wait(lambda: registry.refresh(long.id).step >= 2, 240, "the long job's first steps")
     job = registry.refresh(long.id)
     assert 0 < job.progress < 1 and job.eta_seconds() is not None
+    panel.refresh(force=True, select=long.id)
+    assert panel.job.value.startswith(f"{long.id}:") and panel.progress.value > 0 and "ETA" in panel.status.content
+    assert {t.name for t in panel.loss_plot.figure.data} >= {"loss", "flow", "act_ce"}
+    assert "step" in panel.log.content
+    server.stop()
 
     # "Server restart": a new registry on the same folder, with no child handles, finds the jobs.
     registry.close()

@@ -115,7 +115,6 @@ def env():
 def test_safety_rejects_nan_and_out_of_limit_targets(env):
     mask = env.robot.dof_mask
     pose = env.controller.current_pose()
-    chunk = np.tile(A.IDENTITY_ROT6D, 1)
     ok = np.zeros((5, A.ACTION_DIM))
     for arm in A.ARMS:
         ok[:, A.ARM_SLICES[arm][1]] = A.IDENTITY_ROT6D
@@ -135,7 +134,6 @@ def test_safety_rejects_nan_and_out_of_limit_targets(env):
     assert check_targets(chunk_targets(wide, pose, mask), limits, 0).kind == "gripper"
     with pytest.raises(sim.SimError, match="unknown fault kind"):
         Fault("oops", "", 0)
-    del chunk
 
 
 # -- policy ---------------------------------------------------------------------------------------
@@ -265,6 +263,24 @@ def test_eval_json_schema_and_table(run_dir, tmp_path):
         check_report({"format": "x"})
 
 
+def test_fuse_model_swaps_modules_in_place_and_back(policy):
+    from policy.inference import fuse_model, unfuse_model
+    from policy.inference.fused import FusedAttention, FusedRMSNorm
+
+    model = policy.model
+    keys = list(model.state_dict())
+    with pytest.raises(PolicyError, match="CUDA"):
+        fuse_model(model)  # refused without CUDA: the plain path stays
+    n = fuse_model(model, force=True)
+    try:
+        assert n > 0 and isinstance(model.decoder.norm, FusedRMSNorm)
+        assert isinstance(model.decoder.layers[0].self_attn, FusedAttention)
+        assert list(model.state_dict()) == keys  # same parameters, same names
+    finally:
+        assert unfuse_model(model) == n
+    assert type(model.decoder.norm).__name__ == "RMSNorm"
+
+
 # -- CUDA only ------------------------------------------------------------------------------------
 
 cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (this machine has no GPU)")
@@ -289,3 +305,43 @@ def test_fused_kernels_match_plain_path(run_dir, env):
     noise = np.random.default_rng(2).normal(size=(32, 26)).astype(np.float32)
     np.testing.assert_allclose(fused.infer(obs, noise=noise)["actions"], plain.infer(obs, noise=noise)["actions"],
                                atol=1e-4)
+
+
+def test_ask_answer_groundings_are_drawn_at_camera_scale():
+    from app.ask import POINT_COLOR, annotate_answer
+    from policy.config import WallOSSConfig
+
+    image = np.zeros((96, 96, 3), np.uint8)
+    cfg = WallOSSConfig.preset("debug")  # the model sees this image at 56 x 56
+    out = annotate_answer("here <point>[28,14]</point>", {"head": image}, cfg)
+    assert out["groundings"] == [{"kind": "point", "coords": [28, 14]}] and out["grounding_error"] is None
+    assert tuple(out["image"][24, 48]) == POINT_COLOR and not out["image"][70, 20].any()
+    assert not image.any()  # drawn on a copy
+    bad = annotate_answer("<point>[1]</point>", {"head": image}, cfg)
+    assert bad["image"] is None and "malformed" in bad["grounding_error"]
+
+
+def test_rollout_driver_drives_a_studio_env_in_realtime(run_dir, tmp_path):
+    """The studio hook's contract: next_target(fallback) holds until the worker is ready, then drives."""
+    import time
+
+    from app.rollout_driver import RolloutDriver, wait_until
+    from app.studio import Studio, StudioConfig
+
+    studio = Studio(StudioConfig(data_dir=tmp_path / "data", threads=False, image_size=SIZE))
+    driver = RolloutDriver(studio, run_dir)
+    try:
+        held = studio.command.snapshot()
+        assert driver.next_target(held) is held  # still loading: the teleop command (holding) is used
+        driver.start()
+        assert wait_until(driver, ("running", "failed"), 120) == "running", driver.status.message
+        for _ in range(25):
+            studio.env.step_targets(driver.next_target(studio.command.snapshot()))
+            time.sleep(1 / FPS)
+        s = driver.snapshot()
+        assert s.steps == 25 and s.chunks >= 1 and s.latency_s > 0 and s.held_by is None
+        assert len(s.chunk_paths) == 2 and s.chunk_paths[0].shape[1] == 3
+    finally:
+        driver.stop()
+        studio.close()
+    assert driver.status.state == "stopped"

@@ -68,3 +68,26 @@ def test_malformed_requests_get_errors_and_server_stays_up(served):
     with PolicyClient(port=server.port) as again:  # and new connections too
         assert again.infer(obs)["actions"].shape == (32, 26)
     assert server.server.errors >= 5
+
+
+def test_rollout_through_the_server_and_a_lost_connection(served):
+    from app.policy_worker import ThreadPolicy
+    from app.rollout import Rollout, RolloutConfig
+
+    server, _, _ = served
+    env = sim.make_env("aloha", "block_sorting", seed=0, fps=30, image_size=(48, 48))
+    client = PolicyClient(port=server.port)
+    remote = ThreadPolicy(client)
+    try:
+        r = Rollout(env, remote, RolloutConfig(clock="virtual", max_steps=200, latency_s=0.1))
+        for _ in range(20):
+            r.tick()
+        assert r.chunks and r.latched is None and r.faults == []
+        client.close()  # the connection goes away mid-rollout
+        for _ in range(40):
+            r.tick()
+        assert r.latched is not None and r.latched.kind == "worker_died"
+        assert "connection" in r.latched.message
+    finally:
+        remote.close()
+        env.close()

@@ -23,6 +23,7 @@ from policy.train.trainer import train
 from train_fixtures import subprocess_env, tiny_dataset
 
 REPO = Path(__file__).resolve().parent.parent
+OVERFIT_STEPS = 120
 FAST = dict(preset="debug", tokenizer_steps=20, mm_ratio=0.0, grad_share_every=0, batch_size=2)
 
 
@@ -154,17 +155,50 @@ def test_gradient_shares_follow_the_ablations():
 # -- training runs --------------------------------------------------------------------------------
 
 
+def _memorisation_loss(trainer, repeats: int = 4) -> float:
+    """Flow loss over every drawable frame, without train-time proprio dropout/noise, at fixed noise and tau."""
+    import dataclasses
+
+    from policy.data.pipeline import WallDataset
+
+    tset = trainer.training_set
+    eval_set = type(tset)(tset.sources, tset.model_config, dataclasses.replace(tset.config, train=False), tset.stats)
+    ds = WallDataset(eval_set, trainer.builder, trainer.tokenizer)
+    rng = np.random.default_rng(0)
+    samples = [ds.action_sample(e, int(f), rng) for e, frames in enumerate(eval_set.kept) for f in frames]
+    batch = trainer.builder.collate(samples)
+    model, cfg = trainer.model, trainer.model.config
+    gen = torch.Generator().manual_seed(0)
+    losses = []
+    with torch.no_grad():
+        for _ in range(repeats):
+            noise = torch.randn(batch.actions.shape, generator=gen)
+            u = torch.distributions.Beta(cfg.flow.beta_alpha, cfg.flow.beta_beta).sample((batch.batch_size,))
+            tau = cfg.flow.time_scale * (1 - u)
+            losses.append(float(model.compute_loss(batch, noise=noise, tau=tau)["flow"]))
+    return float(np.mean(losses))
+
+
 @pytest.mark.timeout(240)
 def test_overfit_debug_preset_drops_flow_loss_10x(dataset, tmp_path, one_thread):
-    """Few hundred-ish CPU steps on one 16-frame episode: the flow loss falls at least tenfold."""
+    """One 16-frame episode, the report's recipe (Muon + AdamW, cosine, clip 1.0): the flow loss on the
+    training frames (eval mode: no proprio dropout, fixed noise and tau) falls at least tenfold."""
+    from policy.train.trainer import Trainer
+
     out = tmp_path / "overfit"
-    config = TrainConfig(datasets=(str(dataset),), out=str(out), steps=120, save_every=1000, lr=1e-3,
-                         warmup_steps=10, **{**FAST, "batch_size": 8})
-    train(config, progress=False)
+    config = TrainConfig(datasets=(str(dataset),), out=str(out), steps=OVERFIT_STEPS, save_every=1000, lr=3e-3,
+                         warmup_steps=5, **{**FAST, "batch_size": 8})
+    trainer = Trainer(config, progress=False)
+    try:
+        before = _memorisation_loss(trainer)
+        trainer.run()
+        trainer.model.eval()
+        after = _memorisation_loss(trainer)
+    finally:
+        trainer.close()
     flow = [r["flow"] for r in read_metrics(out / "metrics.jsonl")]
-    assert len(flow) == 120
-    first, last = float(np.mean(flow[:5])), float(np.mean(flow[-10:]))
-    assert last * 10 <= first, f"flow loss {first:.4f} -> {last:.4f}"
+    assert len(flow) == OVERFIT_STEPS and np.mean(flow[-10:]) < np.mean(flow[:5])
+    assert after * 10 <= before, f"flow loss on the training frames {before:.4f} -> {after:.4f}"
 
 
 @pytest.mark.timeout(300)

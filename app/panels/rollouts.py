@@ -82,12 +82,13 @@ class RolloutsPanel:
             self.eval_run = gui.add_button("Run evaluation", icon="chart-bar")
             self.eval_table = gui.add_markdown("")
         self._eval_job = None
+        self._owner = False
         self._serial = 0
         self._lines: list = []
         self.refresh_list.on_click(ctx.guard(self._refresh_choices))
         self.task.on_update(ctx.user_guard(self._task_changed))
         self.start.on_click(ctx.guard(self._start))
-        self.stop.on_click(ctx.guard(self._stop))
+        self.stop.on_click(ctx.guard(self._stop_clicked))
         self.eval_run.on_click(ctx.guard(self._evaluate))
 
     # -- callbacks -------------------------------------------------------------------------------
@@ -112,15 +113,33 @@ class RolloutsPanel:
             raise AppError("a rollout is running already; stop it first")
         path = resolve_choice(studio.data_dir, self.checkpoint.value)
         studio.configure(me, task=self.task.value, seed=int(self.seed.value))  # needs the operator lock
+        instruction = self.instruction.value.strip() or studio.env.instruction.goal
         if self.record.value:
-            studio.start_recording(me, eval_dataset_name(self.task.value), source="rollout")
-        driver = RolloutDriver(studio, path, instruction=self.instruction.value.strip() or None,
-                               smooth=bool(self.smooth.value))
+            self._start_recording(instruction)
+        driver = RolloutDriver(studio, path, instruction=instruction, smooth=bool(self.smooth.value))
         studio.driver = driver
         driver.start()
+        self._owner = True  # this browser started it: it stops it (and saves the episode) when done
         self.start.visible, self.stop.visible = False, True
 
+    def _start_recording(self, instruction: str) -> None:
+        """Record the rollout as an episode of ``eval_<task>`` with source "rollout" (from frame 0 of
+        the freshly configured seed), through the studio's own recorder."""
+        from app.recording import EpisodeMeta
+
+        studio = self.ctx.studio
+        ins = studio.env.instruction
+        meta = EpisodeMeta(dataset=eval_dataset_name(self.task.value), spec=studio.spec, instruction=instruction,
+                           paraphrases=tuple(ins.paraphrases), step_instructions=tuple(ins.steps), source="rollout")
+        with studio.loop.exclusive():
+            studio.recording.start(meta, studio.schema())
+
+    def _stop_clicked(self, _) -> None:
+        self.ctx.studio.lock.require(self.ctx.client_id)
+        self._stop()
+
     def _stop(self, _=None) -> None:
+        self._owner = False
         studio = self.ctx.studio
         driver = getattr(studio, "driver", None)
         if driver is not None:
@@ -168,7 +187,7 @@ class RolloutsPanel:
         if s.chunk_paths is not None and s.chunk_serial != self._serial:
             self._serial = s.chunk_serial
             self._draw_chunk(s.chunk_paths)
-        if s.state in ("done", "failed") and self.stop.visible:
+        if s.state in ("done", "failed") and self._owner:
             self._stop()
 
     def _draw_chunk(self, paths: list[np.ndarray]) -> None:

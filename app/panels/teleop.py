@@ -125,7 +125,10 @@ class TeleopPanel:
         if robot.has_head:
             (self.pan.min, self.pan.max), (self.tilt.min, self.tilt.max) = robot.head_ranges
         self.instruction.content = f"**Instruction:** {studio.env.instruction.goal}"
+        from app.studio import tasks_for
+
         spec = studio.spec
+        self.task.options = tuple(tasks_for(spec.robot))  # before the value: it must be one of them
         self.robot.value, self.task.value, self.seed.value = spec.robot, spec.task, spec.seed
 
     def refresh(self, snap) -> None:

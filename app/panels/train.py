@@ -99,11 +99,11 @@ def _duration(seconds: float) -> str:
 
 
 class TrainPanel:
-    def __init__(self, ctx: PanelContext, registry: JobRegistry | None = None) -> None:
+    def __init__(self, ctx: PanelContext, data_dir: str | Path, registry: JobRegistry | None = None) -> None:
         from policy.config import WallOSSConfig
 
         self.ctx = ctx
-        self.data_dir = Path(ctx.studio.config.data_dir)
+        self.data_dir = Path(data_dir)
         self.registry = registry or shared_registry(self.data_dir)
         self._last_refresh = 0.0
         self._shown_steps = -1

@@ -1,5 +1,6 @@
-"""Data math for fine-tuning: normalisation statistics, stationary-frame filtering, power sampling
-with a resumable sampler, and DataLoader worker seeding."""
+"""Training data: LeRobot sources mapped to the unified 26-D schema, action chunks, normalisation,
+stationary-frame filtering, power sampling with a resumable sampler, embodied bridge (multimodal)
+samples, and the Dataset/DataLoader that feeds the model."""
 
 from policy.data.normalize import NormStats, compute_stats, load_stats, normalize, save_stats, unnormalize
 from policy.data.sampling import (
@@ -12,24 +13,60 @@ from policy.data.sampling import (
 )
 from policy.data.seeding import loader_generator, seed_everything, worker_init_fn, worker_seed
 from policy.data.stationary import StationaryResult, filter_stationary
+from policy.data.mapping import ArmFields, IndexField, PoseField, SourceMapping, wall_studio_mapping
+from policy.data.source import EpisodeInfo, LeRobotSource
+from policy.data.chunks import (
+    Trajectory,
+    absolute_actions,
+    action_chunk,
+    chunk_to_absolute,
+    frame_actions,
+    from_relative_actions,
+)
+from policy.data.bridge import BridgeGenerator, BridgeQA, SceneObject, model_image_size, project, scene_objects
+from policy.data.pipeline import STATS_FILE, PipelineConfig, TrainingSet, WallDataset, make_loader
 
 __all__ = [
+    "ArmFields",
+    "BridgeGenerator",
+    "BridgeQA",
     "Draw",
     "EpisodeFrames",
+    "EpisodeInfo",
+    "IndexField",
+    "LeRobotSource",
     "NormStats",
+    "PipelineConfig",
+    "PoseField",
+    "STATS_FILE",
+    "SceneObject",
+    "SourceMapping",
     "StationaryResult",
+    "TrainingSet",
+    "Trajectory",
     "TrajectorySampler",
+    "WallDataset",
+    "absolute_actions",
+    "action_chunk",
+    "chunk_to_absolute",
     "compute_stats",
     "filter_stationary",
+    "frame_actions",
+    "from_relative_actions",
     "largest_remainder",
     "load_stats",
     "loader_generator",
+    "make_loader",
+    "model_image_size",
     "normalize",
     "power_sampling_counts",
     "power_sampling_shares",
+    "project",
     "save_stats",
+    "scene_objects",
     "seed_everything",
     "unnormalize",
+    "wall_studio_mapping",
     "worker_init_fn",
     "worker_seed",
 ]

@@ -24,7 +24,8 @@ import re
 from collections import OrderedDict
 from dataclasses import dataclass
 
-import mujoco
+import sim  # noqa: F401  (picks MuJoCo's headless EGL backend before mujoco is first imported)
+import mujoco  # noqa: E402
 import numpy as np
 from transformers.models.qwen2_vl.image_processing_qwen2_vl import smart_resize
 
@@ -159,10 +160,13 @@ class BridgeGenerator:
         self._max_episodes = max_episodes
         self._seg: dict[int, mujoco.Renderer] = {}  # id(env) -> its segmentation renderer
 
-    def fresh(self) -> BridgeGenerator:
-        """A generator with the same settings and no scenes, for a forked DataLoader worker: MuJoCo
-        renderers (GL contexts) made by the parent process must not be used in a child."""
-        return BridgeGenerator(self.config, self._max_envs, self._max_episodes, self.check_visibility)
+    def __getstate__(self) -> dict:
+        """Settings only: scenes and GL renderers stay in their process (DataLoader workers rebuild them)."""
+        return {"config": self.config, "max_envs": self._max_envs, "max_episodes": self._max_episodes,
+                "check_visibility": self.check_visibility}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(**state)
 
     # -- scene ---------------------------------------------------------------------------------
 

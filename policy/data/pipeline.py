@@ -285,9 +285,6 @@ class WallDataset(torch.utils.data.IterableDataset):
     def __iter__(self):
         info = torch.utils.data.get_worker_info()
         workers, worker = (1, 0) if info is None else (info.num_workers, info.id)
-        if info is not None and self.bridge is not None:
-            # Keep the inherited generator referenced (never used, never closed here) and start clean.
-            self._inherited_bridge, self.bridge = self.bridge, self.bridge.fresh()
         while True:
             epoch = self.sampler.epoch
             for position, draw in enumerate(self.sampler):
@@ -346,11 +343,17 @@ def _has_scene(source: LeRobotSource, episode: int) -> bool:
 
 def make_loader(dataset: WallDataset, batch_size: int, num_workers: int = 0, seed: int = 0, rank: int = 0,
                 epoch: int = 0) -> torch.utils.data.DataLoader:
-    """A DataLoader over ``dataset`` whose workers are seeded per (seed, rank, worker, epoch)."""
+    """A DataLoader over ``dataset`` whose workers are seeded per (seed, rank, worker, epoch).
+
+    With a bridge generator the workers are spawned, not forked: a forked child that creates an
+    EGL context for MuJoCo rendering hangs, so each spawned worker rebuilds its own scenes.
+    """
+    spawn = num_workers > 0 and dataset.bridge is not None
     return torch.utils.data.DataLoader(
         dataset,
         batch_size=batch_size,
         num_workers=num_workers,
+        multiprocessing_context="spawn" if spawn else None,
         collate_fn=dataset.builder.collate,
         worker_init_fn=worker_init_fn(seed, rank, epoch),
         generator=loader_generator(seed, rank),

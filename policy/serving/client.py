@@ -21,8 +21,13 @@ class PolicyClient:
         self.metadata: dict[str, Any] = unpackb(self._ws.recv(timeout=timeout))
 
     def _call(self, request: Any) -> dict[str, Any]:
-        self._ws.send(packb(request))
-        reply = unpackb(self._ws.recv(timeout=self.timeout))
+        from websockets.exceptions import ConnectionClosed
+
+        try:
+            self._ws.send(packb(request))
+            reply = unpackb(self._ws.recv(timeout=self.timeout))
+        except ConnectionClosed as exc:  # callers see one builtin type for "the server is gone"
+            raise ConnectionError(f"policy server {self.uri} closed the connection ({exc})") from exc
         if "error" in reply:
             raise PolicyError(f"policy server: {reply['error']}")
         return reply

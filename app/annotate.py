@@ -32,12 +32,13 @@ class AnnotationEditor:
             raise AppError(str(e)) from None
 
     def _update(self, episode: int, **changes):
-        self.get(episode)
+        # Re-read under the file lock: a recorder may have committed a new episode since we loaded.
         try:
-            ann = self.annotations.update(int(episode), **changes)
-        except Exception as e:  # noqa: BLE001 - validation errors from the annotation dataclass
+            with _ann().Annotations.edit(self.root) as fresh:
+                ann = fresh.update(int(episode), **changes)
+        except Exception as e:  # noqa: BLE001 - CollectionError / validation errors name the problem
             raise AppError(str(e)) from None
-        self.annotations.save()
+        self.annotations = fresh
         return ann
 
     # -- text ----------------------------------------------------------------------------------------
@@ -75,10 +76,8 @@ class AnnotationEditor:
 
     def rubric_keys(self, episode: int) -> list[str]:
         """The task's rubric items (every step, scored or not), in the task's order."""
-        from app.studio import load_tasks
-        from sim.tasks.base import get_task
+        from sim.tasks import get_task
 
-        load_tasks()
         ann = self.get(episode)
         try:
             return [s.key for s in get_task(ann.task).steps]

@@ -60,11 +60,24 @@ class ClientView:
             with gui.add_folder("Annotate"):
                 self.annotate = AnnotatePanel(self.ctx, on_changed=self._annotation_changed, on_deleted=self._deleted)
         self._panels = [self.control, self.recording, self.rubric, self.teleop]
+        self._extra_panels = []  # may hold worker processes: closed with the browser
         for label, icon, module, cls, attrs in EXTRA_TABS:
             with tabs.add_tab(label, icon=icon):
                 panel = self._optional_panel(module, cls, attrs)
                 if panel is not None:
                     self._panels.append(panel)
+                    self._extra_panels.append(panel)
+
+    def close(self) -> None:
+        """The browser went away: stop what its panels started (e.g. the Ask panel's policy worker)."""
+        for panel in self._extra_panels:
+            if hasattr(panel, "close"):
+                try:
+                    panel.close()
+                except Exception:  # noqa: BLE001 - one panel's cleanup must not block the others
+                    import traceback
+
+                    traceback.print_exc()
 
     def _optional_panel(self, module: str, cls: str, attrs: tuple[str, ...]):
         """Panels other parts of the studio contribute; one that fails to build says why in its tab."""

@@ -65,8 +65,10 @@ class StudioServer:
 
     def _disconnect(self, client) -> None:
         with self._views_lock:
-            self.views.pop(client.client_id, None)
+            view = self.views.pop(client.client_id, None)
         self.studio.disconnect(client.client_id)
+        if view is not None:
+            view.close()
 
     def _broadcast(self, kind: str, message: str) -> None:
         if kind == "info" and message.startswith("rubric:"):

@@ -46,19 +46,8 @@ class StudioConfig:
     threads: bool = True  # False: nothing runs by itself; tests call ``step()``
 
 
-def load_tasks() -> None:
-    """Import every task module so the registry is complete (tasks register on import)."""
-    import importlib
-    import pkgutil
-
-    import sim.tasks
-
-    for mod in pkgutil.iter_modules(sim.tasks.__path__):
-        importlib.import_module(f"sim.tasks.{mod.name}")
-
-
 def tasks_for(robot: str) -> list[str]:
-    from sim.tasks.base import get_task, task_names
+    from sim.tasks import get_task, task_names
 
     return [t for t in task_names() if robot in get_task(t).robots]
 
@@ -75,8 +64,6 @@ def default_dataset_name(robot: str, task: str) -> str:
 
 class Studio:
     def __init__(self, config: StudioConfig = StudioConfig()) -> None:
-        load_tasks()
-
         self.config = config
         self.data_dir = Path(config.data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)

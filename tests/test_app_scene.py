@@ -26,10 +26,9 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="module")
 def env():
-    from app.studio import load_tasks, tasks_for
+    from app.studio import tasks_for
     from sim.env import make_env
 
-    load_tasks()
     e = make_env("aloha", tasks_for("aloha")[0], seed=0, fps=30, image_size=(32, 32))
     e.reset(seed=0)
     return e

@@ -273,7 +273,7 @@ def test_fresh_run_refuses_existing_run_dir(dataset, tmp_path):
 def test_torchrun_two_processes_cpu(dataset, tmp_path):
     run = tmp_path / "ddp"
     torchrun = Path(sys.executable).with_name("torchrun")
-    cmd = [str(torchrun), "--nproc_per_node=2", "--master_port=0", "-m", "policy.train",
+    cmd = [str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "policy.train",
            *_args(dataset, run, 2, 2, batch_size=1), "--no-progress"]
     result = subprocess.run(cmd, cwd=REPO, env=subprocess_env(), capture_output=True, text=True, timeout=280)
     assert result.returncode == 0, result.stderr[-3000:]

@@ -19,10 +19,8 @@ from typing import Any
 import numpy as np
 
 from policy.batch import Batch
-from policy.config import WallOSSConfig
 from policy.data.mapping import SourceMapping, wall_studio_mapping
-from policy.data.normalize import NormStats
-from policy.data.pipeline import PipelineConfig, TrainingSet, WallDataset
+from policy.data.pipeline import TrainingSet, WallDataset
 from policy.data.source import LeRobotSource
 from policy.errors import PolicyError
 
@@ -101,12 +99,14 @@ class BatchStream:
         return self.dataset.sampler
 
     def _next_sample(self):
-        while True:
+        for _ in range(2):  # the rest of this epoch, else the next one
             for draw in self._draws:
                 # The sampler advanced its position past this draw before yielding it.
                 position = self.sampler.position - 1
                 return self.dataset.sample(draw.episode, draw.frame, self.dataset.draw_rng(self.sampler.epoch, position))
-            self._draws = iter(self.sampler)  # the rest of this epoch, then the next one
+            self._draws = iter(self.sampler)
+        raise PolicyError(f"rank {self.sampler.rank} gets no draws in an epoch of this data "
+                          f"({self.sampler.world_size} processes); raise the epoch size or use fewer processes")
 
     def __iter__(self) -> Iterator[Batch]:
         return self
@@ -123,10 +123,8 @@ class BatchStream:
         self._draws = iter(())
 
 
-def build_training_set(
-    sources: Sequence[LeRobotSource],
-    model_config: WallOSSConfig,
-    pipeline: PipelineConfig,
-    stats: dict[str, NormStats] | None = None,
-) -> TrainingSet:
-    return TrainingSet(sources, model_config, pipeline, stats)
+def epoch_size(sources: Sequence[LeRobotSource], world_size: int) -> int | None:
+    """Draws per epoch: one per trajectory (the pipeline's default), but at least one per process,
+    or a rank of a tiny dataset would get empty epochs."""
+    episodes = sum(len(s.episodes) for s in sources)
+    return None if episodes >= world_size else world_size

@@ -35,7 +35,7 @@ from policy.train import checkpoint as ckpt
 from policy.train import distributed
 from policy.train.collectives import broadcast_module_
 from policy.train.config import TOKENIZER_KINDS, TrainConfig
-from policy.train.data import BatchStream, common_fps, open_sources, tokenizer_chunks
+from policy.train.data import BatchStream, common_fps, epoch_size, open_sources, tokenizer_chunks
 from policy.train.grad_share import gradient_shares, term_weights, vl_expert_params
 from policy.train.metrics import METRICS_FILE, MetricsWriter, truncate_after
 from policy.train.optim import OptimConfig, TrainOptimizer, build_optimizer, build_schedule
@@ -177,7 +177,8 @@ class Trainer:
         sources = open_sources(cfg.datasets)
         base = WallOSSConfig.preset(cfg.preset).with_fps(common_fps(sources))
         stats = load_stats(self.resume_from.stats_path) if self.resume_from is not None else None
-        pipeline = PipelineConfig(multimodal_ratio=cfg.mm_ratio, seed=cfg.seed)
+        pipeline = PipelineConfig(multimodal_ratio=cfg.mm_ratio, seed=cfg.seed,
+                                  epoch_trajectories=epoch_size(sources, info.world_size))
         self.training_set = TrainingSet(sources, base, pipeline, stats)
         self.tokenizer = self._tokenizer(base)
         model_config = cfg.model_config(base.with_action_tokenizer(self.tokenizer))

@@ -16,6 +16,7 @@ import queue
 import threading
 import time
 import traceback
+from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -70,7 +71,33 @@ def worker_main(checkpoint: str, config: dict, requests, responses, threads: int
             _reply_error(responses, req.get("id") if isinstance(req, dict) else None, exc)
 
 
-class PolicyWorker:
+class _Requests:
+    """Request ids and the two queues both policy sources talk through (``requests`` / ``responses``)."""
+
+    requests: Any
+    responses: Any
+    _ids: Iterator[int]
+
+    def submit(self, obs: dict) -> int:
+        rid = next(self._ids)
+        self.requests.put({"type": "infer", "id": rid, "obs": obs})
+        return rid
+
+    def ask(self, images: dict, question: str, max_new_tokens: int = 64) -> int:
+        rid = next(self._ids)
+        self.requests.put({"type": "ask", "id": rid, "images": images, "question": question,
+                           "max_new_tokens": max_new_tokens})
+        return rid
+
+    def poll(self, timeout: float = 0.0) -> dict | None:
+        """The next reply (``type`` result / answer / error), or None if none arrived within ``timeout``."""
+        try:
+            return self.responses.get(timeout=timeout) if timeout > 0 else self.responses.get_nowait()
+        except queue.Empty:
+            return None
+
+
+class PolicyWorker(_Requests):
     """Client side of the worker process."""
 
     def __init__(self, checkpoint: str | Path, config=None, threads: int = 1) -> None:
@@ -108,24 +135,6 @@ class PolicyWorker:
 
     # -- requests --------------------------------------------------------------------------------
 
-    def submit(self, obs: dict) -> int:
-        rid = next(self._ids)
-        self.requests.put({"type": "infer", "id": rid, "obs": obs})
-        return rid
-
-    def ask(self, images: dict, question: str, max_new_tokens: int = 64) -> int:
-        rid = next(self._ids)
-        self.requests.put({"type": "ask", "id": rid, "images": images, "question": question,
-                           "max_new_tokens": max_new_tokens})
-        return rid
-
-    def poll(self, timeout: float = 0.0) -> dict | None:
-        """The next reply (``type`` result / answer / error), or None if none arrived within ``timeout``."""
-        try:
-            return self.responses.get(timeout=timeout) if timeout > 0 else self.responses.get_nowait()
-        except queue.Empty:
-            return None
-
     @property
     def alive(self) -> bool:
         return self.process.is_alive()
@@ -149,7 +158,7 @@ class PolicyWorker:
         self.kill()
 
 
-class ThreadPolicy:
+class ThreadPolicy(_Requests):
     """The :class:`PolicyWorker` interface around an in-process policy answered on one thread.
 
     ``policy`` is a :class:`policy.inference.Policy` or a :class:`policy.serving.PolicyClient`
@@ -179,23 +188,6 @@ class ThreadPolicy:
                 return
             except Exception as exc:  # noqa: BLE001
                 _reply_error(self.responses, req.get("id"), exc)
-
-    def submit(self, obs: dict) -> int:
-        rid = next(self._ids)
-        self.requests.put({"type": "infer", "id": rid, "obs": obs})
-        return rid
-
-    def ask(self, images: dict, question: str, max_new_tokens: int = 64) -> int:
-        rid = next(self._ids)
-        self.requests.put({"type": "ask", "id": rid, "images": images, "question": question,
-                           "max_new_tokens": max_new_tokens})
-        return rid
-
-    def poll(self, timeout: float = 0.0) -> dict | None:
-        try:
-            return self.responses.get(timeout=timeout) if timeout > 0 else self.responses.get_nowait()
-        except queue.Empty:
-            return None
 
     @property
     def alive(self) -> bool:

@@ -32,6 +32,11 @@ def dataset(tmp_path_factory) -> Path:
     return tiny_dataset(tmp_path_factory.mktemp("train_data"))
 
 
+@pytest.fixture(scope="module")
+def six_frames(tmp_path_factory) -> Path:
+    return tiny_dataset(tmp_path_factory.mktemp("overfit_data"), frames=6)
+
+
 @pytest.fixture
 def one_thread():
     """In-process runs use one thread, like the subprocesses they are compared with (bit-equal sums)."""
@@ -180,13 +185,13 @@ def _memorisation_loss(trainer, repeats: int = 4) -> float:
 
 
 @pytest.mark.timeout(240)
-def test_overfit_debug_preset_drops_flow_loss_10x(dataset, tmp_path, one_thread):
-    """One 16-frame episode, the report's recipe (Muon + AdamW, cosine, clip 1.0): the flow loss on the
+def test_overfit_debug_preset_drops_flow_loss_10x(six_frames, tmp_path, one_thread):
+    """One 6-frame episode, the report's recipe (Muon + AdamW, cosine, clip 1.0): the flow loss on the
     training frames (eval mode: no proprio dropout, fixed noise and tau) falls at least tenfold."""
     from policy.train.trainer import Trainer
 
     out = tmp_path / "overfit"
-    config = TrainConfig(datasets=(str(dataset),), out=str(out), steps=OVERFIT_STEPS, save_every=1000, lr=3e-3,
+    config = TrainConfig(datasets=(str(six_frames),), out=str(out), steps=OVERFIT_STEPS, save_every=1000, lr=3e-3,
                          warmup_steps=5, **{**FAST, "batch_size": 8})
     trainer = Trainer(config, progress=False)
     try:

@@ -114,8 +114,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--open", action="store_true", help="open the page in this machine's browser")
     p.set_defaults(func=cmd_serve)
 
+    from app.jobs import add_jobs_parser, add_train_parser
     from app.rollout_cli import add_rollout_parsers
 
+    add_train_parser(sub)
+    add_jobs_parser(sub)
     add_rollout_parsers(sub)  # eval, ask, serve-policy
     return parser
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.errors import AppError
+from app.jobs import RUNS_DIR
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # reading a local dataset must never reach for the hub
 
@@ -132,8 +133,8 @@ def scan(data_dir: Path) -> list[DatasetSummary]:
         return []
     out = []
     for child in sorted(data_dir.iterdir()):
-        if not child.is_dir() or child.name.startswith("."):
-            continue
+        if not child.is_dir() or child.name.startswith(".") or child.name == RUNS_DIR:
+            continue  # training runs live beside the datasets, they are not datasets
         if not (child / "meta").is_dir() and not any(child.iterdir()):
             continue  # an empty folder is not a dataset yet
         try:

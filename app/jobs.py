@@ -438,6 +438,24 @@ def cmd_jobs(args) -> int:
         registry.close()
 
 
+def add_train_parser(sub):
+    """``wall-studio train …``: hands its arguments to ``policy.train.cli`` (imported only when run,
+    so building the CLI parser does not import torch)."""
+    import argparse
+
+    p = sub.add_parser("train", help="fine-tune Wall-OSS on recorded datasets (see wall-studio train --help)",
+                       add_help=False, prefix_chars="\0")
+    p.add_argument("args", nargs=argparse.REMAINDER)
+
+    def run(args) -> int:
+        from policy.train.cli import main
+
+        return main(args.args, prog="wall-studio train")
+
+    p.set_defaults(func=run)
+    return p
+
+
 def add_jobs_parser(sub):
     """``wall-studio jobs``: for app/cli.py's subparsers."""
     p = sub.add_parser("jobs", help="list, show or cancel background training jobs")

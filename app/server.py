@@ -41,6 +41,11 @@ class StudioServer:
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
         studio.on_event(self._broadcast)
+        # Re-attach to training jobs that outlived a previous server (and mark dead ones failed) now,
+        # not when the first browser opens the Train tab.
+        from app.panels.train import shared_registry
+
+        self.jobs = shared_registry(studio.config.data_dir)
         self._thread = threading.Thread(target=self._run, name="wall-scene", daemon=True)
         self._thread.start()
 

@@ -13,7 +13,7 @@ from policy.config import (
 from policy.errors import PolicyError
 from policy.inference import InferenceConfig, Policy, load_policy
 from policy.model import LoadReport, WallOSS
-from policy.params import make_optimizers, param_counts, param_groups
+from policy.params import optimizer_params, param_counts, param_groups
 from policy.sequence import Sample, SequenceBuilder
 from policy.text_tokenizer import load_text_tokenizer
 from policy.tokenizer import (
@@ -55,7 +55,7 @@ __all__ = [
     "WallOSS",
     "WallOSSConfig",
     "load_text_tokenizer",
-    "make_optimizers",
+    "optimizer_params",
     "param_counts",
     "param_groups",
 ]

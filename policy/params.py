@@ -40,21 +40,17 @@ def param_groups(model: nn.Module) -> ParamGroups:
     return ParamGroups(muon=muon, adamw=adamw)
 
 
-def make_optimizers(
-    model: nn.Module, lr: float = 1e-4, weight_decay: float = 0.01, muon_lr: float | None = None
-) -> list[torch.optim.Optimizer]:
-    """[torch.optim.Muon over the expert matrices, AdamW over the rest]."""
+def optimizer_params(model: nn.Module) -> tuple[list[nn.Parameter], list[dict]]:
+    """(Muon params, AdamW param groups) for ``policy.train.build_optimizer``.
+
+    Norms and biases (1-D) get no weight decay. ``fused`` AdamW: one kernel per step instead of a
+    Python loop, ~10x cheaper on the 150k-row embedding on CPU.
+    """
     groups = param_groups(model)
-    muon = torch.optim.Muon(
-        [p for _, p in groups.muon], lr=lr if muon_lr is None else muon_lr, weight_decay=weight_decay,
-        adjust_lr_fn="match_rms_adamw",
-    )
     decay = [p for _, p in groups.adamw if p.ndim >= 2]
     no_decay = [p for _, p in groups.adamw if p.ndim < 2]
-    adamw = torch.optim.AdamW(
-        [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}], lr=lr
-    )
-    return [muon, adamw]
+    adamw = [{"params": decay, "fused": True}, {"params": no_decay, "weight_decay": 0.0, "fused": True}]
+    return [p for _, p in groups.muon], adamw
 
 
 def param_counts(config: WallOSSConfig) -> dict[str, int]:

@@ -13,7 +13,8 @@ from policy.errors import PolicyError
 from policy.model import WallOSS
 from policy.model.flow import noisy_actions
 from policy.model.mask import joint_mask
-from policy.params import make_optimizers, param_counts
+from policy.params import optimizer_params, param_counts
+from policy.train import OptimConfig, build_optimizer
 from policy.sequence import SequenceBuilder
 
 
@@ -63,14 +64,13 @@ def test_loss_falls_when_overfitting_one_batch(batch):
     # The tied 151k-row embedding is frozen only to keep this test fast on 2 cores.
     model.decoder.embed_tokens.weight.requires_grad_(False)
     noise, tau = fixed_noise(batch, model.config)
-    optimizers = make_optimizers(model, lr=3e-3, muon_lr=2e-2)
+    optimizer = build_optimizer(*optimizer_params(model), OptimConfig(lr=3e-3, muon_lr=2e-2))
     history = []
     for _ in range(6):
         out = model.compute_loss(batch, noise=noise, tau=tau)
         out["loss"].backward()
-        for opt in optimizers:
-            opt.step()
-            opt.zero_grad(set_to_none=True)
+        optimizer.step()
+        optimizer.zero_grad()
         history.append({k: float(v.detach()) for k, v in out.items()})
     first, last = history[0], history[-1]
     assert last["loss"] < 0.8 * first["loss"]

@@ -6,7 +6,8 @@ import torch
 
 from model_fixtures import debug_config
 from policy.model import WallOSS
-from policy.params import make_optimizers, param_groups
+from policy.params import optimizer_params, param_groups
+from policy.train import build_optimizer
 
 
 def test_muon_gets_expert_matrices_and_adamw_the_rest():
@@ -23,5 +24,8 @@ def test_muon_gets_expert_matrices_and_adamw_the_rest():
     assert all(p.ndim == 2 for _, p in groups.muon)
     n_params = sum(1 for _ in model.parameters())
     assert len(muon) + len(adamw) == n_params and not muon & adamw
-    muon_opt, adamw_opt = make_optimizers(model)
+    muon_params, adamw_groups = optimizer_params(model)
+    assert {id(p) for p in muon_params} == {id(p) for _, p in groups.muon}
+    assert all(g["weight_decay"] == 0.0 for g in adamw_groups if all(p.ndim < 2 for p in g["params"]))
+    muon_opt, adamw_opt = build_optimizer(muon_params, adamw_groups).optimizers
     assert isinstance(muon_opt, torch.optim.Muon) and isinstance(adamw_opt, torch.optim.AdamW)

@@ -5,10 +5,10 @@
       checkpoints/step_000100/
         model/                      config.json + model.safetensors (WallOSS.save_pretrained)
         trainer.json                step, world size, the run's TrainConfig, file index
-        optimizer.rank{r}.{safetensors,json}   TrainOptimizer state (policy.train.state_io)
+        optimizer_rank{r}.{safetensors,json}   TrainOptimizer state (policy.train.state_io)
         scheduler.{safetensors,json}           the LambdaLR states
-        rng.rank{r}.{safetensors,json}         torch (CPU + CUDA) as tensors, numpy/python as JSON
-        data.rank{r}.json           data-sampler position (the pipeline's state_dict)
+        rng_rank{r}.{safetensors,json}         torch (CPU + CUDA) as tensors, numpy/python as JSON
+        data_rank{r}.json           data-sampler position (the pipeline's state_dict)
         norm_stats.json             normalisation statistics
         tokenizer/                  the action tokenizer (its own save format)
 
@@ -150,9 +150,9 @@ def save_rank_files(
     directory: Path, rank: int, optimizer_state: dict[str, Any], data_state: dict[str, Any]
 ) -> None:
     """This rank's shard: optimizer state (DMuon keeps only owned matrices per rank), RNG, data position."""
-    save_state(optimizer_state, directory / f"optimizer.rank{rank}")
-    save_state(rng_state(), directory / f"rng.rank{rank}")
-    write_json(directory / f"data.rank{rank}.json", data_state)
+    save_state(optimizer_state, directory / f"optimizer_rank{rank}")
+    save_state(rng_state(), directory / f"rng_rank{rank}")
+    write_json(directory / f"data_rank{rank}.json", data_state)
 
 
 def save_main_files(
@@ -231,16 +231,16 @@ class LoadedCheckpoint:
         return self.directory / name if name else None
 
     def optimizer_state(self, rank: int, device: torch.device | str = "cpu") -> dict[str, Any]:
-        return load_state(self.directory / f"optimizer.rank{rank}", device)
+        return load_state(self.directory / f"optimizer_rank{rank}", device)
 
     def scheduler_states(self) -> list[dict[str, Any]]:
         return load_state(self.directory / "scheduler")
 
     def rng_state(self, rank: int) -> dict[str, Any]:
-        return load_state(self.directory / f"rng.rank{rank}")
+        return load_state(self.directory / f"rng_rank{rank}")
 
     def data_state(self, rank: int) -> dict[str, Any]:
-        return read_json(self.directory / f"data.rank{rank}.json")
+        return read_json(self.directory / f"data_rank{rank}.json")
 
 
 def open_checkpoint(directory: str | Path, world_size: int | None = None) -> LoadedCheckpoint:

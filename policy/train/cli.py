@@ -93,11 +93,11 @@ def add_train_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, prog: str = "python -m policy.train") -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
-    parser = add_train_arguments(argparse.ArgumentParser(prog="python -m policy.train", description=__doc__))
+    parser = add_train_arguments(argparse.ArgumentParser(prog=prog, description=__doc__))
     args = parser.parse_args(argv)
     try:
         return run_from_args(args)

@@ -99,7 +99,9 @@ class BatchStream:
         return self.dataset.sampler
 
     def _next_sample(self):
-        for _ in range(2):  # the rest of this epoch, else the next one
+        # Up to three tries: the current iterator, the rest of this epoch (empty when a resume lands
+        # exactly on its end), a whole fresh epoch; only an epoch with no draws for this rank fails.
+        for _ in range(3):
             for draw in self._draws:
                 # The sampler advanced its position past this draw before yielding it.
                 position = self.sampler.position - 1

@@ -29,7 +29,7 @@ from policy.data.pipeline import PipelineConfig, TrainingSet, WallDataset
 from policy.data.seeding import seed_everything, worker_seed
 from policy.errors import PolicyError
 from policy.model import WallOSS
-from policy.params import param_groups
+from policy.params import optimizer_params
 from policy.sequence import SequenceBuilder
 from policy.train import checkpoint as ckpt
 from policy.train import distributed
@@ -128,12 +128,7 @@ def _check_compatible(loaded: WallOSSConfig, wanted: WallOSSConfig, path: Path) 
 
 
 def build_optim(model: WallOSS, config: TrainConfig, info: distributed.DistInfo) -> tuple[TrainOptimizer, list]:
-    groups = param_groups(model)
-    muon = [p for _, p in groups.muon]
-    decay = [p for _, p in groups.adamw if p.ndim >= 2]
-    no_decay = [p for _, p in groups.adamw if p.ndim < 2]  # norms and biases: no weight decay
-    # fused: one kernel per step; the for-loop default costs ~10x more on the 150k-row embedding (CPU).
-    adamw = [{"params": decay, "fused": True}, {"params": no_decay, "weight_decay": 0.0, "fused": True}]
+    muon, adamw = optimizer_params(model)
     optim_cfg = OptimConfig(lr=config.lr, muon_lr=config.lr, weight_decay=config.weight_decay,
                             max_grad_norm=config.max_grad_norm, warmup_steps=config.warmup,
                             runtime=distributed.muon_runtime(info))
@@ -168,7 +163,12 @@ class Trainer:
                 truncate_after(self.run_dir / METRICS_FILE, 0)  # lines of a run killed before its first save
             self._write_status("running")
         seed_everything(self.config.seed)  # identical model init on every rank
-        self._setup()
+        try:
+            self._setup()
+        except BaseException as exc:
+            if self.info.is_main:
+                self._write_status("failed", error=f"{type(exc).__name__}: {exc}")
+            raise
 
     # -- setup ------------------------------------------------------------------------------------
 
@@ -299,6 +299,11 @@ class Trainer:
         bar = tqdm(total=cfg.steps, initial=self.start_step, desc="train", unit="step",
                    disable=not self.progress or not sys.stderr.isatty())
         last: dict[str, float] = {}
+        if self.info.is_main:
+            start = f"resuming at step {self.start_step}" if self.start_step else "starting"
+            print(f"{start}: {cfg.steps} steps of {cfg.strategy} on {', '.join(cfg.datasets)} "
+                  f"(preset {cfg.preset}, batch {cfg.batch_size} x {self.info.world_size} processes, lr {cfg.lr:g}, "
+                  f"{self.tokenizer.kind} tokenizer) -> {self.run_dir}", flush=True)
         try:
             self.model.train()
             for step in range(self.start_step, cfg.steps):
@@ -331,7 +336,7 @@ class Trainer:
     def _log_line(self, step: int, result: StepResult) -> None:
         """A plain line per ~1% of the run for logs that are not a terminal (job log tails)."""
         every = max(1, self.config.steps // 100)
-        if step % every and step != self.config.steps:
+        if step % every and step > 10 and step != self.config.steps:
             return
         m = result.metrics
         print(f"step {step}/{self.config.steps} loss {m['loss']:.5f} flow {m['flow']:.5f} "

@@ -298,6 +298,28 @@ def test_multimodal_mix_is_nine_to_one(training_set, config):
     assert data.fallbacks == 0
 
 
+def test_restored_sampler_resumes_the_same_stream(training_set, config):
+    """A dataset whose sampler is restored mid-epoch yields exactly the draws the uninterrupted run had."""
+    full = [s for s, _ in zip(WallDataset(training_set, SequenceBuilder(config)), range(5))]
+    first = WallDataset(training_set, SequenceBuilder(config))
+    it = iter(first)
+    for _ in range(2):
+        next(it)
+    resumed = WallDataset(training_set, SequenceBuilder(config))
+    resumed.sampler.load_state_dict(first.sampler.state_dict())
+    rest = [s for s, _ in zip(resumed, range(3))]
+    for a, b in zip(full[2:], rest, strict=True):
+        np.testing.assert_array_equal(a.input_ids, b.input_ids)
+        np.testing.assert_array_equal(np.asarray(a.actions), np.asarray(b.actions))
+
+
+def test_rank_without_draws_fails_clearly(source, config):
+    one_episode = TrainingSet([source], config, PipelineConfig(epoch_trajectories=1))
+    data = WallDataset(one_episode, SequenceBuilder(config), rank=1, world_size=2)
+    with pytest.raises(PolicyError, match="no draws"):
+        next(iter(data))
+
+
 def test_loader_workers_shard_the_same_stream(training_set, config):
     single = [s for s, _ in zip(WallDataset(training_set, SequenceBuilder(config)), range(4))]
     loader = make_loader(WallDataset(training_set, SequenceBuilder(config)), batch_size=1, num_workers=2, seed=5)

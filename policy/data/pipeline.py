@@ -286,8 +286,16 @@ class WallDataset(torch.utils.data.IterableDataset):
         info = torch.utils.data.get_worker_info()
         workers, worker = (1, 0) if info is None else (info.num_workers, info.id)
         while True:
+            if len(self.sampler) == 0:  # this epoch's plan gives this rank nothing: iterating would spin
+                raise PolicyError(
+                    f"rank {self.sampler.rank} of {self.sampler.world_size} has no draws in an epoch: the dataset "
+                    "has too few trajectories for this many ranks (record more episodes or use fewer processes)"
+                )
             epoch = self.sampler.epoch
-            for position, draw in enumerate(self.sampler):
+            for draw in self.sampler:
+                # The sampler's own position (not a local count): a restored sampler resumes mid-epoch
+                # and must give each draw the same rng as the uninterrupted run.
+                position = self.sampler.position - 1
                 if position % workers == worker:
                     yield self.sample(draw.episode, draw.frame, self.draw_rng(epoch, position))
 

@@ -165,7 +165,12 @@ class AnnotationEditor:
         return out
 
     def _move_extras(self, tmp: Path, deleted: int, total: int) -> None:
-        """Carry the MCAP files (not part of LeRobot's layout) over, renumbered."""
+        """Carry what is not part of LeRobot's layout over: MCAP files (renumbered) and stopped
+        episodes still waiting to be saved (their pending files are numbered by hand-over, not index)."""
+        from collection import PENDING_DIR
+
+        if (self.root / PENDING_DIR).is_dir():
+            shutil.copytree(self.root / PENDING_DIR, tmp / PENDING_DIR)
         for i in range(total):
             src = self.root / _mcap_name(i)
             if i == deleted or not src.is_file():

@@ -4,11 +4,17 @@ The control thread only appends small frames (state, action, full physics state)
 drawn later, on the recorder's save thread, from each frame's physics state by a render twin. So a
 save — rendering, video encoding, MCAP — never costs the control loop a tick, and the next episode
 can start while the previous one is still being written.
+
+A stopped episode is on disk (``collection.pending``) before ``stop`` returns, with its ``EnvSpec``
+as context; when a later studio opens that dataset, the twin renderer rebuilt from the spec draws
+the images and the recorder saves the episode before any new one.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
+import logging
 import threading
 import time
 from dataclasses import dataclass, field
@@ -19,6 +25,8 @@ import numpy as np
 from app.errors import AppError
 from app.priority import SAVE_NICE, lower_once
 from app.render_twin import EnvSpec, RenderTwin
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -56,6 +64,7 @@ class RecordingStatus:
     saved_this_session: int
     last_error: str | None
     episodes_in_dataset: int | None  # saved episodes of the current/last dataset
+    notices: tuple[str, ...] = ()  # e.g. pending episodes of an earlier run that could not be read
 
 
 class _TwinRenderer:
@@ -91,6 +100,16 @@ class _TwinRenderer:
 
         return render
 
+    def for_pending(self, pending):
+        """The render callback of an episode an earlier process stopped (None if its spec is unusable)."""
+        spec = pending.context.get("spec")
+        try:
+            spec = EnvSpec(**{**spec, "image_size": tuple(spec["image_size"])})
+        except (TypeError, KeyError) as e:
+            log.warning("pending episode %s has no usable scene spec (%r); it stays pending", pending.name, e)
+            return None
+        return self.for_episode(spec)
+
     def close(self) -> None:
         if self._twin is not None:
             self._thread.submit(self._twin.close).result()
@@ -113,6 +132,7 @@ class RecordingController:
         self._frames = 0
         self.saves: list[SaveRecord] = []
         self._last_dataset: str | None = None
+        self.notices: list[str] = []
 
     # -- datasets ----------------------------------------------------------------------------------
 
@@ -127,9 +147,20 @@ class RecordingController:
                 raise AppError(f"dataset {name!r} was recorded with a different setup ({', '.join(diff) or 'state layout'}); "
                                "pick another dataset name")
             return rec
-        rec = Recorder.open(self.data_dir, name, schema, vcodec=self.vcodec, write_mcap=self.write_mcap)
+        renderer = _TwinRenderer(tuple(schema.image_size), tuple(schema.cameras))
+        try:
+            rec = Recorder.open(
+                self.data_dir, name, schema, vcodec=self.vcodec, write_mcap=self.write_mcap,
+                render_pending=renderer.for_pending,
+            )
+        except BaseException:
+            renderer.close()
+            raise
         self._recorders[name] = rec
-        self._renderers[name] = _TwinRenderer(tuple(schema.image_size), tuple(schema.cameras))
+        self._renderers[name] = renderer
+        # Episodes a killed studio had stopped are saved first, and show as saves of this session.
+        self.saves.extend(SaveRecord(name, f) for f in rec.resumed)
+        self.notices.extend(rec.pending_problems)
         return rec
 
     def release(self, name: str) -> None:
@@ -191,7 +222,10 @@ class RecordingController:
             progress=float(progress),
             success=bool(success),
         )
-        future = rec.save_episode_async(ann, render=self._renderers[meta.dataset].for_episode(meta.spec))
+        future = rec.save_episode_async(
+            ann, render=self._renderers[meta.dataset].for_episode(meta.spec),
+            context={"spec": dataclasses.asdict(meta.spec)},
+        )
         record = SaveRecord(meta.dataset, future)
         self.saves.append(record)
         self.active = None
@@ -224,6 +258,7 @@ class RecordingController:
             saved_this_session=saved,
             last_error=str(failed[-1].future.exception()) if failed else None,
             episodes_in_dataset=rec.num_episodes if rec is not None else None,
+            notices=tuple(self.notices),
         )
 
     def wait(self, timeout: float | None = None) -> list:

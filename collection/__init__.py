@@ -14,10 +14,13 @@ from collection.features import DatasetSchema
 from collection.frame import RecordedFrame
 from collection.mcap_writer import write_episode_mcap
 from collection.names import check_name, safe_child
+from collection.pending import PENDING_DIR, PendingEpisode
 from collection.recorder import Recorder, SavedEpisode
 from collection.replay import episode_physics_states
 
 __all__ = [
+    "PENDING_DIR",
+    "PendingEpisode",
     "SOURCES",
     "Annotations",
     "CollectionError",

@@ -6,7 +6,8 @@ rewritten in place, episode metadata parquet, stats, tasks) and only closes the 
 whose files are truncated, and then nothing in the dataset loads. The recorder therefore:
 
 1. ``begin``: copies the small metadata files into ``.wall_journal/`` and lists the files that
-   already exist, then writes ``pending.json`` (atomically) naming the episode being saved;
+   already exist, then writes ``pending.json`` (atomically) naming the episode being saved (and the
+   ``collection.pending`` file it comes from, which the recorder deletes after the commit);
 2. lets lerobot save the episode and ``finalize()`` it (every episode goes to new files, so earlier
    episodes' files are never rewritten);
 3. writes the MCAP file and then ``meta/wall_annotations.json`` — the commit record;
@@ -46,7 +47,7 @@ def _top_level(root: Path) -> list[str]:
     return sorted(p.name for p in root.iterdir()) if root.is_dir() else []
 
 
-def begin(root: Path, episode_index: int) -> None:
+def begin(root: Path, episode_index: int, source: str | None = None) -> None:
     journal = root / JOURNAL_DIR
     shutil.rmtree(journal, ignore_errors=True)
     (journal / "meta").mkdir(parents=True)
@@ -57,6 +58,7 @@ def begin(root: Path, episode_index: int) -> None:
         journal / PENDING,
         {
             "episode_index": episode_index,
+            "source": source,
             "backed_up": present,
             "files": _files_under(root),
             "top_level": _top_level(root),
@@ -69,8 +71,14 @@ def commit(root: Path) -> None:
 
 
 def pending_episode(root: Path) -> int | None:
+    record = read(root)
+    return record["episode_index"] if record else None
+
+
+def read(root: Path) -> dict | None:
+    """The record of the save in progress (``episode_index``, ``source``...), or None."""
     path = root / JOURNAL_DIR / PENDING
-    return json.loads(path.read_text())["episode_index"] if path.is_file() else None
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def recover(root: Path, committed: Callable[[int], bool]) -> str | None:

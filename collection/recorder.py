@@ -8,11 +8,15 @@ Usage::
     rec.save_episode(annotation)            # or save_episode_async(...) -> Future, or discard_episode()
     rec.close()
 
-Durability: frames stay in memory until the episode is saved, and every saved episode is sealed —
+Durability: frames stay in memory while an episode is recorded. Handing it to the save queue first
+writes it to ``.wall_pending/`` (``collection.pending``), so a stopped episode survives a kill while
+it waits for its turn: the next recorder to open the dataset saves what is pending, in hand-over
+order, before anything new (``render_pending`` draws their images; without it, those that need
+rendering stay listed in ``pending()`` until ``resume_pending`` is called). Every saved episode is sealed —
 ``finalize()`` closes lerobot's parquet writers (their footers are only written on close) and the
 next episode goes to new data/video/metadata files, exactly as when lerobot resumes a dataset.
 So a process killed while recording loses only the episode in progress, and a kill inside a save
-is undone on the next open by ``collection.journal``.
+is undone on the next open by ``collection.journal`` (the episode stays pending and is saved again).
 
 Threads: every lerobot call happens on one worker thread that runs the saves in order, so the
 caller can record the next episode while the previous one encodes. The ``render`` callback of a
@@ -25,6 +29,7 @@ import concurrent.futures
 import contextlib
 import fcntl
 import json
+import logging
 import os
 import shutil
 import time
@@ -49,6 +54,7 @@ from collection.features import (
 from collection.frame import RecordedFrame
 from collection.mcap_writer import episode_mcap
 from collection.names import safe_child
+from collection.pending import PENDING_DIR, PendingEpisode, PendingStore
 from sim.action_space import ACTION_DIM
 
 INFO_PATH = "meta/info.json"
@@ -57,6 +63,9 @@ MCAP_DIR = "mcap"
 _SKELETON = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", ANNOTATIONS_PATH, LOCK_PATH}
 
 Renderer = Callable[[np.ndarray], dict[str, np.ndarray]]  # physics state (P,) -> camera -> (H, W, 3)
+PendingRenderer = Callable[[PendingEpisode], Renderer | None]  # None: cannot draw that one (yet)
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -90,6 +99,7 @@ class Recorder:
         write_mcap: bool = True,
         jpeg_quality: int = 90,
         parallel_encoding: bool = False,
+        render_pending: PendingRenderer | None = None,
     ):
         self.root = Path(root).resolve()
         self._lock = _lock_dataset(self.root)
@@ -103,16 +113,25 @@ class Recorder:
         self.parallel_encoding = parallel_encoding
         # SVT-AV1 prints its whole configuration per encoded video otherwise; keep errors only.
         os.environ.setdefault("SVT_LOG", "1")
+        self._store = PendingStore(self.root)
         try:
             self.recovered = self._recover()
             self._ds = self._open_lerobot()
+            self._store.move_back()
+            waiting, problems = self._store.scan(self._checked)
         except BaseException:
             self._lock.close()
             raise
+        for problem in problems:
+            log.warning("%s", problem)
+        self.pending_problems: tuple[str, ...] = tuple(problems)  # pending files moved aside on open
+        self._waiting: list[PendingEpisode] = waiting  # on disk, not queued by this recorder
         self._saved = self._ds.meta.total_episodes
         self._episode: _Episode | None = None
         self._worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="wall-save")
         self._pending: list[concurrent.futures.Future] = []
+        # Saves of episodes an earlier process had stopped, queued before any new one.
+        self.resumed: list[concurrent.futures.Future[SavedEpisode]] = self.resume_pending(render_pending)
 
     @classmethod
     def open(cls, data_dir: str | Path, name: str, schema: DatasetSchema, **kwargs) -> Recorder:
@@ -130,6 +149,9 @@ class Recorder:
         if not (self.root / journal.JOURNAL_DIR).exists():
             return None
         annotations = Annotations.load(self.root)
+        record = journal.read(self.root)
+        if record and record.get("source") and record["episode_index"] in annotations:
+            self._store.remove(record["source"])  # killed between the commit and this cleanup
         return journal.recover(self.root, lambda i: i in annotations)
 
     def _open_lerobot(self):
@@ -172,11 +194,12 @@ class Recorder:
 
     def _remove_skeleton(self) -> None:
         files = {p.relative_to(self.root).as_posix() for p in self.root.rglob("*") if p.is_file()}
-        extra = sorted(files - _SKELETON)
+        extra = sorted(f for f in files - _SKELETON if not f.startswith(PENDING_DIR + "/"))
         if extra or len(Annotations.load(self.root)):
             raise CollectionError(
                 f"{self.root} holds no episodes but other files ({extra[:5]}); refusing to overwrite it"
             )
+        self._store.move_out()  # episodes stopped before the first save; back after the rebuild
         shutil.rmtree(self.root)
 
     # -- recording -------------------------------------------------------------------------------
@@ -256,20 +279,45 @@ class Recorder:
         return self.save_episode_async(annotation, render).result()
 
     def save_episode_async(
-        self, annotation: EpisodeAnnotation, render: Renderer | None = None
+        self, annotation: EpisodeAnnotation, render: Renderer | None = None, *, context: dict | None = None
     ) -> concurrent.futures.Future[SavedEpisode]:
-        """Hand the episode in progress to the save worker and return at once.
+        """Store the episode in progress on disk, hand it to the save worker and return.
 
         ``annotation.episode_index``, ``num_frames`` and ``mcap`` are filled in by the save. Frames
         recorded without images are rendered with ``render(physics_state)`` on the worker thread.
+        ``context`` (JSON) is kept with the stored episode and handed back as ``PendingEpisode.context``
+        if a later process has to finish the save, e.g. to rebuild the renderer.
         """
         episode = self._episode
         if episode is None or not episode.frames:
             raise CollectionError("no frames recorded; nothing to save")
         if render is None and any(f.images is None for f in episode.frames):
             raise CollectionError("some frames have no images; pass render=... to draw them from physics state")
+        source = self._store.write(episode.instruction, episode.frames, annotation, context or {})
         self._episode = None
-        future = self._worker.submit(self._save, episode, annotation, render)
+        return self._submit(self._save, episode, annotation, render, source)
+
+    def pending(self) -> tuple[PendingEpisode, ...]:
+        """Episodes an earlier process stopped that this recorder has not queued (they need a renderer)."""
+        return tuple(self._waiting)
+
+    def resume_pending(
+        self, render_for: PendingRenderer | None = None
+    ) -> list[concurrent.futures.Future[SavedEpisode]]:
+        """Queue the saves of :meth:`pending` episodes, oldest first, stopping at the first that needs
+        rendering and gets no renderer from ``render_for`` (so the dataset keeps the hand-over order)."""
+        out = []
+        while self._waiting:
+            entry = self._waiting[0]
+            render = render_for(entry) if render_for is not None else None
+            if entry.needs_render and render is None:
+                break
+            self._waiting.pop(0)
+            out.append(self._submit(self._save_pending, entry, render))
+        return out
+
+    def _submit(self, fn, *args) -> concurrent.futures.Future[SavedEpisode]:
+        future = self._worker.submit(fn, *args)
         self._pending = [f for f in self._pending if not f.done()] + [future]
         return future
 
@@ -279,10 +327,18 @@ class Recorder:
         for f in pending:
             f.result()
 
-    def _save(self, episode: _Episode, annotation: EpisodeAnnotation, render: Renderer | None) -> SavedEpisode:
+    def _save_pending(self, entry: PendingEpisode, render: Renderer | None) -> SavedEpisode:
+        episode = _Episode(entry.instruction)
+        episode.frames = self._store.load_frames(entry.name, self._checked)
+        return self._save(episode, entry.annotation, render, entry.name)
+
+    def _save(
+        self, episode: _Episode, annotation: EpisodeAnnotation, render: Renderer | None, source: str
+    ) -> SavedEpisode:
+        """Save one episode; on failure it is rolled back and its pending file kept for the next open."""
         t0 = time.perf_counter()
         index = self._ds.meta.total_episodes
-        journal.begin(self.root, index)
+        journal.begin(self.root, index, source)
         try:
             self._write_frames(index, episode, annotation, render)
             self._ds.save_episode(parallel_encoding=self.parallel_encoding)
@@ -300,7 +356,11 @@ class Recorder:
             self._ds.clear_episode_buffer()
             journal.recover(self.root, lambda i: False)
             self._ds = self._open_lerobot()
-            raise CollectionError(f"saving episode {index} failed and was rolled back: {e}") from e
+            raise CollectionError(
+                f"saving episode {index} failed and was rolled back (its frames stay in "
+                f"{self._store.dir}/{source}.npz and are saved again when the dataset is next opened): {e}"
+            ) from e
+        self._store.remove(source)  # before the journal goes, so a kill here cannot save it twice
         journal.commit(self.root)
         self._saved = index + 1
         return SavedEpisode(index, len(episode.frames), tuple(files), time.perf_counter() - t0, ann)
@@ -367,7 +427,8 @@ class Recorder:
     # -- closing ---------------------------------------------------------------------------------
 
     def close(self) -> None:
-        """Wait for queued saves, then release the worker. The episode in progress is discarded."""
+        """Wait for queued saves, then release the worker. The episode in progress is discarded;
+        pending episodes not queued stay on disk for the next recorder."""
         try:
             self.wait()
         finally:

@@ -279,3 +279,51 @@ def test_kill_mid_recording_loses_only_that_episode(tmp_path):
         assert s.stop_recording(1).future.result(timeout=120).index == 1  # appends after the survivor
     finally:
         s.close()
+
+
+_KILLED_WITH_SAVES_QUEUED = """
+import os, sys, time
+from pathlib import Path
+import app.render_twin as render_twin
+from app.studio import Studio, StudioConfig
+render_twin.RenderTwin.render = lambda *a, **k: time.sleep(600)  # saving cannot finish before the kill
+s = Studio(StudioConfig(data_dir=Path(sys.argv[1]), image_size=(32, 48), vcodec="h264", threads=False))
+s.connect(1); s.take_control(1)
+for n in (4, 6):
+    s.start_recording(1); s.step(n); s.stop_recording(1)
+time.sleep(1)  # the first save is rendering, the second waits in the queue
+os.kill(os.getpid(), 9)
+"""
+
+
+def test_kill_with_stopped_episodes_queued_saves_them_next_time(tmp_path):
+    import subprocess
+    import sys
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from collection.annotations import Annotations
+
+    proc = subprocess.run([sys.executable, "-c", _KILLED_WITH_SAVES_QUEUED, str(tmp_path)], capture_output=True,
+                          timeout=240)
+    assert proc.returncode == -9, proc.stderr.decode()[-2000:]
+    s = Studio(StudioConfig(data_dir=tmp_path, **SMALL))
+    try:
+        s.connect(1)
+        s.take_control(1)
+        s.start_recording(1)  # opening the dataset resumes the two stopped episodes first
+        s.step(3)
+        assert s.stop_recording(1).future.result(timeout=120).index == 2
+        assert [e.num_frames for e in s.wait_saves()] == [4, 6, 3]
+        assert s.recording_status().notices == ()
+        (root,) = [d.path for d in s.datasets()]
+    finally:
+        s.close()
+    ds = LeRobotDataset(f"local/{root.name}", root=root)
+    assert (ds.num_episodes, len(ds)) == (3, 13)
+    assert ds[4 + 2]["observation.images.head"].std() > 0  # drawn by the new studio's render twin
+    ann = Annotations.load(root)
+    first, second = ann.get(0), ann.get(1)
+    assert (first.source, first.num_frames, second.num_frames) == ("teleop", 4, 6)
+    assert second.seed == first.seed + 1  # each episode kept its own layout seed
+    assert not any((root / ".wall_pending").iterdir())

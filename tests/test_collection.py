@@ -218,12 +218,12 @@ def test_kill9_inside_save_is_rolled_back(tmp_path):
         load(root)
     with Recorder(root, make_schema()) as rec:
         assert rec.recovered == "rolled back the interrupted save of episode 2"
-        assert rec.num_episodes == 2 and rec.annotations.indices() == [0, 1]
-        assert not (root / "mcap" / "episode_000002.mcap").exists()
-        record(rec, 2, episode=2)
+        (again,) = rec.resumed  # the episode had been handed over, so it is saved again from .wall_pending
+        assert (again.result().index, again.result().num_frames) == (2, 5)
+        assert record(rec, 2, episode=3).index == 3
     ds = load(root)
-    assert (ds.num_episodes, len(ds)) == (3, 9)
-    assert ds[8]["observation.physics_state"][2].item() == 2
+    assert (ds.num_episodes, len(ds)) == (4, 14)
+    assert [ds[k]["observation.physics_state"][2].item() for k in (8, 13)] == [2, 3]
 
 
 def test_resume_appends_and_mismatch_is_refused(tmp_path):
@@ -439,3 +439,88 @@ def test_failure_after_lerobot_save_rolls_back(tmp_path, monkeypatch):
     ds = load(root)
     assert (ds.num_episodes, len(ds)) == (2, 5)
     assert ds[4]["observation.physics_state"][2].item() == 2
+
+
+QUEUED_CHILD = textwrap.dedent(
+    """
+    import os, sys, time
+    sys.path.insert(0, {repo!r})
+    sys.path.insert(0, {tests!r})
+    os.environ["HF_HUB_OFFLINE"] = "1"
+    from test_collection import make_schema, frame, annotation
+    from collection import Recorder
+    rec = Recorder(sys.argv[1], make_schema())
+    def slow_render(physics_state):  # the first save blocks here while the others wait their turn
+        time.sleep(60)
+    for ep, n in enumerate((4, 3, 5)):
+        rec.start_episode("stack the cubes")
+        for i in range(n):
+            rec.add_frame(frame(i, rec.schema, images=False, episode=ep))
+        rec.save_episode_async(annotation(seed=10 + ep, tags=(f"ep{{ep}}",)), render=slow_render)
+    print("QUEUED", flush=True)
+    time.sleep(120)
+    """
+)
+
+
+def test_kill9_with_stopped_episodes_queued_saves_them_on_reopen(tmp_path):
+    root = tmp_path / "ds"
+    script = QUEUED_CHILD.format(repo=str(REPO), tests=str(REPO / "tests"))
+    proc = subprocess.Popen([sys.executable, "-c", script, str(root)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "QUEUED", f"the child exited early with code {proc.wait()}"
+        os.kill(proc.pid, signal.SIGKILL)
+        assert proc.wait(timeout=30) == -signal.SIGKILL
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    schema = make_schema()
+
+    def render(physics_state):
+        i = int(round(physics_state[0] / np.pi))
+        return {c: image(i, k) for k, c in enumerate(schema.cameras)}
+
+    with Recorder(root, schema) as rec:  # no renderer here: they wait, in order, for one
+        assert rec.recovered == "rolled back the interrupted save of episode 0"  # killed inside the first
+        assert rec.resumed == [] and rec.num_episodes == 0
+        assert [(p.num_frames, p.annotation.seed, p.needs_render) for p in rec.pending()] == [
+            (4, 10, True), (3, 11, True), (5, 12, True)
+        ]
+    with Recorder(root, schema, render_pending=lambda p: render) as rec:
+        saved = [f.result(timeout=120) for f in rec.resumed]
+        assert [s.index for s in saved] == [0, 1, 2] and rec.pending() == ()
+        assert record(rec, 2, episode=3).index == 3  # new episodes come after the resumed ones
+    assert list((root / ".wall_pending").iterdir()) == []
+    ds = load(root)
+    assert (ds.num_episodes, len(ds)) == (4, 14)
+    assert [ds[k]["observation.physics_state"][2].item() for k in (0, 4, 7, 12)] == [0, 1, 2, 3]
+    assert abs(ds[4 + 2]["observation.images.head"].numpy().mean() * 255 - image(2, 0)[0, 0, 0]) < 4
+    ann = Annotations.load(root)
+    assert [(ann.get(i).seed, ann.get(i).tags, ann.get(i).num_frames) for i in range(3)] == [
+        (10, ("ep0",), 4), (11, ("ep1",), 3), (12, ("ep2",), 5)
+    ]
+
+
+def test_malformed_pending_files_are_set_aside(tmp_path):
+    root = tmp_path / "ds"
+    with Recorder(root, make_schema()) as rec:
+        record(rec, 2)
+    pending = root / ".wall_pending"
+    assert list(pending.iterdir()) == []  # a committed save leaves nothing behind
+    (pending / "000000.npz").write_bytes(b"not a zip archive")
+    (pending / "000000.json").write_text('{"version": 1, "instruction": "x", "num_frames": 2}')
+    (pending / "000001.json").write_text("{ cut short")
+    np.savez(pending / "000002.npz", state=np.zeros((2, 3)))  # no record: the hand-over was cut short
+    with Recorder(root, make_schema()) as rec:
+        assert rec.pending() == () and rec.resumed == [] and rec.num_episodes == 1
+        problems = "\n".join(rec.pending_problems)
+        assert len(rec.pending_problems) == 3
+        assert "pending episode 000000" in problems and "not a readable npz file" in problems
+        assert "000001.json is not readable JSON" in problems and "000002.json is missing" in problems
+        assert "kept aside as 000000.npz.broken, 000000.json.broken" in problems
+        assert record(rec, 2, episode=1).index == 1
+    assert sorted(p.name for p in pending.iterdir()) == [
+        "000000.json.broken", "000000.npz.broken", "000001.json.broken", "000002.npz.broken"
+    ]
+    with Recorder(root, make_schema()) as rec:  # reported once; the files stay for a human to look at
+        assert rec.pending_problems == () and rec.num_episodes == 2

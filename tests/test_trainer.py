@@ -23,10 +23,11 @@ from policy.train.trainer import train
 from train_fixtures import subprocess_env, tiny_dataset
 
 REPO = Path(__file__).resolve().parent.parent
-OVERFIT_STEPS = 150
-# The issue asks for 10x; on this 2-core machine 200 steps (160 s) reached 7.5x and 120 steps 5.0x,
-# so within the test's time budget the bar is 5x (see the trainer report).
-OVERFIT_FACTOR = 5.0
+# Issue #5's bar. Measured on the 2-core CI machine (lr 1e-2, batch 4, cosine over the run):
+# runs vary a lot: 200 steps gave 5.8x-13x, 300 steps 23x; batch 2 (250 steps) 5.7x, lr 3e-3 9x at 300.
+OVERFIT_STEPS = 300
+OVERFIT_FACTOR = 10.0
+OVERFIT_LR = 1e-2  # a short run: the fine-tuning default (5e-5) is for pretrained weights, not from scratch
 FAST = dict(preset="debug", tokenizer_steps=20, mm_ratio=0.0, grad_share_every=0, batch_size=2)
 
 
@@ -163,7 +164,7 @@ def test_gradient_shares_follow_the_ablations():
 # -- training runs --------------------------------------------------------------------------------
 
 
-def _memorisation_loss(trainer, repeats: int = 4) -> float:
+def _memorisation_loss(trainer, repeats: int = 8) -> float:
     """Flow loss over every drawable frame, without train-time proprio dropout/noise, at fixed noise and tau."""
     import dataclasses
 
@@ -176,11 +177,13 @@ def _memorisation_loss(trainer, repeats: int = 4) -> float:
     samples = [ds.action_sample(e, int(f), rng) for e, frames in enumerate(eval_set.kept) for f in frames]
     batch = trainer.builder.collate(samples)
     model, cfg = trainer.model, trainer.model.config
-    gen = torch.Generator().manual_seed(0)
     losses = []
-    with torch.no_grad():
+    # Beta sampling takes no generator: a forked, reseeded global RNG gives the same noise and tau on
+    # every call (before and after training) without disturbing the training run's own draws.
+    with torch.no_grad(), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
         for _ in range(repeats):
-            noise = torch.randn(batch.actions.shape, generator=gen)
+            noise = torch.randn(batch.actions.shape)
             u = torch.distributions.Beta(cfg.flow.beta_alpha, cfg.flow.beta_beta).sample((batch.batch_size,))
             tau = cfg.flow.time_scale * (1 - u)
             losses.append(float(model.compute_loss(batch, noise=noise, tau=tau)["flow"]))
@@ -194,8 +197,8 @@ def test_overfit_debug_preset_drops_flow_loss(six_frames, tmp_path, one_thread):
     from policy.train.trainer import Trainer
 
     out = tmp_path / "overfit"
-    config = TrainConfig(datasets=(str(six_frames),), out=str(out), steps=OVERFIT_STEPS, save_every=1000, lr=3e-3,
-                         warmup_steps=5, **{**FAST, "batch_size": 8})
+    config = TrainConfig(datasets=(str(six_frames),), out=str(out), steps=OVERFIT_STEPS, save_every=1000,
+                         lr=OVERFIT_LR, warmup_steps=5, **{**FAST, "batch_size": 4})
     trainer = Trainer(config, progress=False)
     try:
         before = _memorisation_loss(trainer)
@@ -206,6 +209,7 @@ def test_overfit_debug_preset_drops_flow_loss(six_frames, tmp_path, one_thread):
         trainer.close()
     flow = [r["flow"] for r in read_metrics(out / "metrics.jsonl")]
     assert len(flow) == OVERFIT_STEPS and np.mean(flow[-10:]) < np.mean(flow[:5])
+    print(f"overfit: flow loss {before:.4f} -> {after:.4f} ({before / after:.1f}x) in {OVERFIT_STEPS} steps")
     assert after * OVERFIT_FACTOR <= before, f"flow loss on the training frames {before:.4f} -> {after:.4f}"
 
 

@@ -60,7 +60,7 @@ def benchmark(tasks: list[str] | tuple[str, ...], seeds: int = 10, fps: int = 30
     """Run each task's expert on seeds ``0..seeds-1`` for each robot it supports; print and return the scores."""
     scores = []
     for task in tasks:
-            for robot in robots or get_task(task).robots:
+        for robot in robots or get_task(task).robots:
             score = run_expert(task, robot, range(seeds), fps)
             print(score.line(), flush=True)
             scores.append(score)

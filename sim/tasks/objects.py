@@ -109,8 +109,13 @@ def _geom(
     pos: Vec = (0.0, 0.0, 0.0),
     quat: Vec | None = None,
     mass: float | None = None,
+    priority: int = 0,
 ) -> mujoco.MjsGeom:
-    """One geom; ``contact=None`` makes it visual only (no collisions)."""
+    """One geom; ``contact=None`` makes it visual only (no collisions).
+
+    ``priority``: MuJoCo mixes a pair's friction by taking the max, so a prop meant to slide on the
+    (friction 1) table needs priority over it; the fingers' priority 1 still wins a tie.
+    """
     geom = body.add_geom(name=name, type=gtype, size=[float(s) for s in size] + [0.0] * (3 - len(size)), rgba=rgba)
     geom.pos = [float(p) for p in pos]
     if quat is not None:
@@ -125,6 +130,7 @@ def _geom(
         geom.condim = contact.condim
         geom.solref = list(contact.solref)
         geom.solimp = list(contact.solimp)
+        geom.priority = priority
     if mass is not None:
         geom.mass = float(mass)
     return geom

@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from sim.tasks.base import SimError
-from sim.tasks.objects import FIXTURE, GRIPPABLE, Contact, Vec, color
+from sim.tasks.objects import FIXTURE, GRIPPABLE, Contact, Vec, _geom, color
 
 
 @dataclass(frozen=True)
@@ -53,33 +53,6 @@ def _free_body(parent: mujoco.MjsBody, name: str, pos: Vec, quat: Vec, free: boo
     return body
 
 
-def _add(
-    body: mujoco.MjsBody,
-    name: str,
-    gtype: mujoco.mjtGeom,
-    size: Vec,
-    rgba: list[float],
-    contact: Contact,
-    pos: Vec,
-    quat: Vec = (1.0, 0.0, 0.0, 0.0),
-    mass: float | None = None,
-    priority: int = 0,
-) -> mujoco.MjsGeom:
-    geom = body.add_geom(name=name, type=gtype, size=[float(s) for s in size] + [0.0] * (3 - len(size)), rgba=rgba)
-    geom.pos = [float(p) for p in pos]
-    geom.quat = [float(q) for q in quat]
-    geom.friction = list(contact.friction)
-    geom.condim = contact.condim
-    geom.solref = list(contact.solref)
-    geom.solimp = list(contact.solimp)
-    # MuJoCo mixes a pair's friction by taking the max, so a prop meant to slide on the (friction 1)
-    # table needs priority over it; the fingers' priority 1 still wins a tie by the max rule.
-    geom.priority = priority
-    if mass is not None:
-        geom.mass = float(mass)
-    return geom
-
-
 def add_vessel(
     parent: mujoco.MjsBody,
     name: str,
@@ -97,13 +70,13 @@ def add_vessel(
     """A cup, bowl or pot: floor + polygonal wall. ``pos`` is the centre of the floor's underside.
 
     The vessel's axis (floor to rim) is the body's z axis; ``quat`` orients it (lying cups).
-    ``priority=1`` makes ``contact``'s friction govern its contacts with the table (see :func:`_add`).
+    ``priority=1`` makes ``contact``'s friction govern its contacts with the table (see :func:`sim.tasks.objects._geom`).
     """
     body = _free_body(parent, name, pos, quat, free, mass)
     rgba_l = color(rgba)
     n = shape.segments
     part = None if mass is None or not free else mass / (n + 1)
-    _add(body, f"{name}/floor", mujoco.mjtGeom.mjGEOM_CYLINDER, [shape.radius * 0.97, shape.floor / 2],
+    _geom(body, f"{name}/floor", mujoco.mjtGeom.mjGEOM_CYLINDER, [shape.radius * 0.97, shape.floor / 2],
          color(inner_rgba) if inner_rgba is not None else rgba_l, contact, pos=[0, 0, shape.floor / 2], mass=part,
          priority=priority)
     r_mid = shape.radius - shape.wall / 2
@@ -112,7 +85,7 @@ def add_vessel(
     hz = (shape.height - shape.floor) / 2
     for k in range(n):
         theta = 2 * np.pi * k / n
-        _add(
+        _geom(
             body, f"{name}/wall{k}", mujoco.mjtGeom.mjGEOM_BOX, [shape.wall / 2, half_chord, hz], rgba_l, contact,
             pos=[r_mid * np.cos(theta), r_mid * np.sin(theta), shape.floor + hz],
             quat=[np.cos(theta / 2), 0.0, 0.0, np.sin(theta / 2)], mass=part, priority=priority,
@@ -141,14 +114,14 @@ def add_plate(
     body = _free_body(parent, name, pos, (1, 0, 0, 0), True, mass)
     slide = Contact(friction=(friction, 0.005, 0.0001), condim=3)
     rgba_l = color(rgba)
-    _add(body, f"{name}/disc", mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, thickness / 2], rgba_l, slide,
+    _geom(body, f"{name}/disc", mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, thickness / 2], rgba_l, slide,
          pos=[0, 0, thickness / 2], mass=mass * 0.7, priority=1)
     n = 16
     half_chord = (radius - rim / 2) * np.tan(np.pi / n) * 1.02
     for k in range(n):
         theta = 2 * np.pi * k / n
         r = radius - rim / 2
-        _add(body, f"{name}/rim{k}", mujoco.mjtGeom.mjGEOM_BOX, [rim / 2, half_chord, rim / 2], rgba_l, slide,
+        _geom(body, f"{name}/rim{k}", mujoco.mjtGeom.mjGEOM_BOX, [rim / 2, half_chord, rim / 2], rgba_l, slide,
              pos=[r * np.cos(theta), r * np.sin(theta), thickness + rim / 2],
              quat=[np.cos(theta / 2), 0.0, 0.0, np.sin(theta / 2)], mass=mass * 0.3 / n, priority=1)
     return body
@@ -177,11 +150,11 @@ def add_lid(
         raise SimError(f"lid lip radius {lip_radius} must be below the lid radius {radius}")
     body = _free_body(parent, name, pos, (1, 0, 0, 0), True, mass)
     rgba_l = color(rgba)
-    _add(body, f"{name}/disc", mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, thickness / 2], rgba_l, FIXTURE,
+    _geom(body, f"{name}/disc", mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, thickness / 2], rgba_l, FIXTURE,
          pos=[0, 0, thickness / 2], mass=mass * 0.6)
-    _add(body, f"{name}/lip", mujoco.mjtGeom.mjGEOM_CYLINDER, [lip_radius, lip_depth / 2], rgba_l, FIXTURE,
+    _geom(body, f"{name}/lip", mujoco.mjtGeom.mjGEOM_CYLINDER, [lip_radius, lip_depth / 2], rgba_l, FIXTURE,
          pos=[0, 0, -lip_depth / 2], mass=mass * 0.2)
-    _add(body, f"{name}/knob", mujoco.mjtGeom.mjGEOM_CYLINDER, [knob_radius, knob_height / 2], color("black"),
+    _geom(body, f"{name}/knob", mujoco.mjtGeom.mjGEOM_CYLINDER, [knob_radius, knob_height / 2], color("black"),
          GRIPPABLE, pos=[0, 0, thickness + knob_height / 2], mass=mass * 0.2)
     body.add_site(name=f"{name}/knob", pos=[0, 0, thickness + knob_height / 2], size=[0.005, 0, 0])
     return body
@@ -208,9 +181,9 @@ def add_spoon(
     ex, ey, ez = (float(v) for v in head_half)
     body = _free_body(parent, name, pos, (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)), True, mass)
     rgba_l = color(rgba)
-    _add(body, f"{name}/handle", mujoco.mjtGeom.mjGEOM_BOX, [hx, hy, hz], rgba_l, GRIPPABLE, pos=[0, 0, hz],
+    _geom(body, f"{name}/handle", mujoco.mjtGeom.mjGEOM_BOX, [hx, hy, hz], rgba_l, GRIPPABLE, pos=[0, 0, hz],
          mass=mass * 0.6)
-    _add(body, f"{name}/head", mujoco.mjtGeom.mjGEOM_ELLIPSOID, [ex, ey, ez], rgba_l, GRIPPABLE,
+    _geom(body, f"{name}/head", mujoco.mjtGeom.mjGEOM_ELLIPSOID, [ex, ey, ez], rgba_l, GRIPPABLE,
          pos=[hx + ex * 0.8, 0, ez], mass=mass * 0.4)
     body.add_site(name=f"{name}/head", pos=[hx + ex * 0.8, 0, ez], size=[0.005, 0, 0])
     return body

@@ -1,0 +1,125 @@
+"""The report's ablations on this machine: training strategy (§5.1) and loss space (§4.2), several seeds each.
+
+    .venv/bin/python benchmarks/ablations.py --root /tmp/abl --steps 1000 --seeds 0 1 2
+
+Every variant trains the same preset on the same scripted demos (recorded once under ``ROOT/data``) for
+the same number of steps, and is scored on the same held-out layouts by ``benchmarks/learn_loop.py``
+(one eval at the end of its cosine schedule). Variants:
+
+- ``co-training``: flow loss + 0.01 action-token CE + 0.01 multimodal CE, gradients not stopped (the report's);
+- ``flow-only``: no action-token CE;
+- ``stop-gradient``: the flow loss does not reach the VL expert (its keys/values are detached);
+- ``velocity``: co-training, but the flow loss on the predicted velocity instead of the recovered action.
+
+Each finished run is kept in ``ROOT/ablations.json``; a rerun skips what is there, so an interrupted
+sweep resumes. Runs go ``--parallel`` at a time, one core each (training is single-threaded).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+VARIANTS = {  # name -> (strategy, loss)
+    "co-training": ("co-training", "action"),
+    "flow-only": ("flow-only", "action"),
+    "stop-gradient": ("stop-gradient", "action"),
+    "velocity": ("co-training", "velocity"),
+}
+
+
+def _learn_loop(args, variant: str, seed: int, run_root: Path) -> dict:
+    strategy, loss = VARIANTS[variant]
+    out = run_root / "result.json"
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "learn_loop.py"), "--task", args.task, "--robot", args.robot,
+           "--episodes", str(args.episodes), "--preset", args.preset, "--steps", str(args.steps),
+           "--minutes", "1", "--eval-every", "1", "--eval-episodes", str(args.eval_episodes),
+           "--latency", str(args.latency), "--horizon", str(args.horizon), "--strategy", strategy,
+           "--loss", loss, "--seed", str(seed), "--root", str(run_root), "--json", str(out)]
+    log = (run_root / "learn_loop.log").open("w")
+    proc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    log.close()
+    if proc.returncode != 0:
+        tail = (run_root / "learn_loop.log").read_text(errors="replace").splitlines()[-10:]
+        raise SystemExit(f"{variant} seed {seed} failed (exit {proc.returncode}):\n" + "\n".join(tail))
+    final = json.loads(out.read_text())["results"]["wall"]["curve"][-1]
+    return {"variant": variant, "seed": seed, "progress": final["progress"], "success": final["success"],
+            "step": final["step"], "train_minutes": final["minutes"]}
+
+
+def _record_demos(args, data: Path) -> None:
+    if (data / f"{args.robot}_{args.task}" / "meta" / "info.json").is_file():
+        return
+    sys.path.insert(0, str(ROOT))
+    from collection import record_demos
+
+    print(f"recording {args.episodes} demos of {args.task} ...", flush=True)
+    record_demos(args.task, args.robot, args.episodes, data, seed=1000, image_size=(64, 64), progress=True,
+                 vcodec="h264")
+
+
+def summarize(rows: list[dict]) -> str:
+    lines = [f"{'variant':14s} {'seeds':>5s} {'mean':>6s} {'std':>5s} {'min':>5s} {'max':>5s}  per seed"]
+    for variant in VARIANTS:
+        got = sorted((r for r in rows if r["variant"] == variant), key=lambda r: r["seed"])
+        if not got:
+            continue
+        p = [r["progress"] for r in got]
+        std = statistics.stdev(p) if len(p) > 1 else 0.0
+        per = "  ".join(f"s{r['seed']}:{r['progress']:.1f}" for r in got)
+        lines.append(f"{variant:14s} {len(p):5d} {statistics.mean(p):6.1f} {std:5.1f} {min(p):5.1f} {max(p):5.1f}  {per}")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--root", required=True, help="work folder; keeps demos and finished runs")
+    ap.add_argument("--task", default="switch_pressing")
+    ap.add_argument("--robot", default="aloha")
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
+    ap.add_argument("--eval-episodes", type=int, default=20)
+    ap.add_argument("--latency", type=float, default=0.1)
+    ap.add_argument("--horizon", type=int, default=10)
+    ap.add_argument("--parallel", type=int, default=2)
+    args = ap.parse_args()
+    root = Path(args.root)
+    data = root / "data"
+    _record_demos(args, data)
+    store = root / "ablations.json"
+    rows = json.loads(store.read_text())["runs"] if store.is_file() else []
+    done = {(r["variant"], r["seed"]) for r in rows}
+    todo = [(v, s) for s in args.seeds for v in args.variants if (v, s) not in done]
+
+    def one(job: tuple[str, int]) -> dict:
+        variant, seed = job
+        run_root = root / "runs" / f"{variant}-s{seed}"
+        run_root.mkdir(parents=True, exist_ok=True)
+        link = run_root / "data"
+        if not link.exists():
+            link.symlink_to(data.resolve(), target_is_directory=True)
+        row = _learn_loop(args, variant, seed, run_root)
+        print(f"{variant:14s} seed {seed}: held-out progress {row['progress']:5.1f}%  "
+              f"({row['train_minutes']:.1f} train min)", flush=True)
+        return row
+
+    with ThreadPoolExecutor(max_workers=args.parallel) as pool:
+        for future in as_completed([pool.submit(one, job) for job in todo]):
+            rows.append(future.result())
+            store.write_text(json.dumps({"args": vars(args), "runs": rows}, indent=1))
+    print(f"\n{args.task}, {args.episodes} demos, {args.steps} steps, {args.eval_episodes} held-out layouts, "
+          f"latency {args.latency} s, horizon {args.horizon}")
+    print(summarize(rows))
+
+
+if __name__ == "__main__":
+    main()

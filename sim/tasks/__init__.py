@@ -1,6 +1,7 @@
 """The task suite: each module registers one task of the report's rubric table."""
 
 from sim.tasks.base import (
+    CATEGORIES,
     MAX_SCORE,
     Expert,
     Instruction,
@@ -26,8 +27,10 @@ from sim.tasks import (  # noqa: F401  isort: skip
     spoon_in_bowl,
     switch_pressing,
 )
+from sim.tasks.suites import SUITES, suite_missing, suite_names, suite_tasks  # noqa: E402
 
 __all__ = [
+    "CATEGORIES",
     "MAX_SCORE",
     "Expert",
     "Instruction",
@@ -36,6 +39,10 @@ __all__ = [
     "SimError",
     "Task",
     "get_task",
+    "SUITES",
     "register",
+    "suite_missing",
+    "suite_names",
+    "suite_tasks",
     "task_names",
 ]

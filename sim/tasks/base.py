@@ -22,6 +22,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from sim.view import SimView
 
 MAX_SCORE = 10.0
+# The report's five task dimensions (appendix tables' "Cat." column).
+CATEGORIES = ("semantic", "rigid", "deformable", "fine-grained", "long-horizon")
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,7 @@ class Expert(abc.ABC):
 class Task(abc.ABC):
     name: ClassVar[str]  # registry key, snake_case
     title: ClassVar[str]  # the report's name, e.g. "Block Sorting"
+    category: ClassVar[str]  # one of CATEGORIES, as the report classes the task
     description: ClassVar[str]
     robots: ClassVar[tuple[str, ...]] = ("aloha", "mobile_aloha")
     steps: ClassVar[tuple[RubricStep, ...]]
@@ -98,6 +101,8 @@ def register(cls: type[Task]) -> type[Task]:
     total = sum(s.points for s in cls.steps)
     if abs(total - MAX_SCORE) > 1e-6:
         raise SimError(f"task {cls.name!r}: rubric points sum to {total}, expected {MAX_SCORE}")
+    if getattr(cls, "category", None) not in CATEGORIES:
+        raise SimError(f"task {cls.name!r}: category {getattr(cls, 'category', None)!r} is not one of {CATEGORIES}")
     _REGISTRY[cls.name] = cls
     return cls
 

@@ -44,6 +44,7 @@ GRASP = PickPlaceParams(grasp_dz=0.008, release_width=0.75)
 class BlockSorting(Task):
     name = "block_sorting"
     title = "Block Sorting"
+    category = "semantic"
     description = "Sort 5 colored blocks by color into matching trays"
     steps = tuple(RubricStep(f"place_{i}", 2.0, f"block {i + 1} in the tray of its colour") for i in range(N_BLOCKS))
     max_steps = 1200

@@ -39,6 +39,7 @@ GRASP = PickPlaceParams(grasp_dz=0.008)
 class ColorBlockSorting(Task):
     name = "color_block_sorting"
     title = "Color Block Sorting"
+    category = "semantic"
     description = "Place RGB blocks onto matching color patches"
     steps = (
         RubricStep("place_red", 3.0, "red block on the red patch"),

@@ -79,6 +79,7 @@ def cup_center_world(view: "SimView") -> np.ndarray:
 class CupGrasping(Task):
     name = "cup_grasping"
     title = "Cup Grasping"
+    category = "rigid"
     description = "Place a cup onto a plate; must first push plate to center"
     steps = (
         RubricStep("push_plate", 3.0, "push plate"),

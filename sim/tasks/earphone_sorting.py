@@ -86,6 +86,7 @@ def add_distractor(parent, kind: str, name: str, xy, z: float, yaw: float, rgba:
 class EarphoneSorting(Task):
     name = "earphone_sorting"
     title = "Earphone Sorting"
+    category = "semantic"
     description = "Find earphones in clutter, place in basket"
     robots = ("mobile_aloha",)
     steps = (

@@ -44,6 +44,7 @@ GRASP = PickPlaceParams(grasp_dz=0.01)
 class FruitSorting(Task):
     name = "fruit_sorting"
     title = "Fruit Sorting"
+    category = "semantic"
     description = "Grasp specified fruit per instruction and place into designated tray"
     steps = (
         RubricStep("grasp", 4.0, "grasp the named fruit"),

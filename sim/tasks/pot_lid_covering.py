@@ -55,6 +55,7 @@ def rim_center(view: "SimView") -> np.ndarray:
 class PotLidCovering(Task):
     name = "pot_lid_covering"
     title = "Pot Lid Covering"
+    category = "rigid"
     description = "Pick up pot lid and place on pot"
     steps = (
         RubricStep("approach", 2.0, "approach"),

@@ -66,6 +66,7 @@ def pole_top() -> float:
 class RingStacking(Task):
     name = "ring_stacking"
     title = "Ring Stacking"
+    category = "rigid"
     description = "Place a ring object onto a vertical pole"
     steps = (
         RubricStep("grasp", 3.0, "grasp ring"),

@@ -62,6 +62,7 @@ def pressed(view: "SimView", color: str) -> bool:
 class SeqButtonPress(Task):
     name = "seq_button_press"
     title = "Seq. Button Press"
+    category = "semantic"
     description = "Press 3 buttons in instructed order"
     robots = ("mobile_aloha",)
     steps = (

@@ -89,6 +89,7 @@ def touching_bowl(view: "SimView") -> bool:
 class SpoonInBowl(Task):
     name = "spoon_in_bowl"
     title = "Spoon-in-Bowl"
+    category = "rigid"
     description = "Move bowl to center, place spoon in bowl"
     steps = (
         RubricStep("bowl", 2.0, "bowl"),

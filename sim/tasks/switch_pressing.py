@@ -56,6 +56,7 @@ def press_point_world(layout: Layout, along: float = 0.8) -> np.ndarray:
 class SwitchPressing(Task):
     name = "switch_pressing"
     title = "Switch Pressing"
+    category = "semantic"
     description = "Move the arm to the light switch and press it"
     steps = (
         RubricStep("move", 3.0, "move to position"),

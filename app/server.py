@@ -7,17 +7,13 @@ panel refreshes), so the number of browsers never slows the control loop.
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 import traceback
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
-
-from app.sim_loop import RateMeter  # noqa: E402
-from app.studio import Studio, StudioConfig  # noqa: E402
+from app.live import RateMeter
+from app.studio import Studio, StudioConfig
 
 SCENE_HZ = 30.0
 
@@ -59,7 +55,7 @@ class StudioServer:
         return f"http://{shown}:{self.server.get_port()}"
 
     def _connect(self, client) -> None:
-        from app.client_view import ClientView
+        from app.panels.client_view import ClientView
 
         self.studio.connect(client.client_id)
         try:
@@ -122,7 +118,7 @@ def _warm_imports() -> None:
         import app.panels.ask  # noqa: F401
         import app.panels.rollouts  # noqa: F401
         import policy.config  # noqa: F401
-        import policy.inference.checkpoint_dir  # noqa: F401
+        import policy.inference.checkpoint_files  # noqa: F401
     except Exception:  # noqa: BLE001 - the tab that needs it reports the failure itself
         traceback.print_exc()
 

@@ -15,16 +15,24 @@ from typing import Callable
 
 import numpy as np
 
-from app.cameras import CameraFeed
-from app.errors import AppError
-from app.latest import Latest
-from app.priority import favour_interactive_threads
+from app.errors import AppError, check_name, safe_child
+from app.live import (
+    CameraFeed,
+    ClientRegistry,
+    EnvSpec,
+    Latest,
+    OperatorLock,
+    SimLoop,
+    TeleopCommand,
+    TeleopLimits,
+    TickSnapshot,
+    favour_interactive_threads,
+    hold_target,
+    make_env,
+    mat_to_quat,
+    quat_to_mat,
+)
 from app.recording import EpisodeMeta, RecordingController, RecordingStatus, SaveRecord
-from app.render_twin import EnvSpec, make_env
-from app.session import ClientRegistry, OperatorLock
-from app.sim_loop import SimLoop
-from app.snapshot import TickSnapshot
-from app.teleop import TeleopCommand, TeleopLimits, hold_target, mat_to_quat, quat_to_mat
 from sim.action_space import ARMS, target_to_action
 
 # Drive-pad buttons repeat their hold callback at 10 Hz; three missed repeats stop the base.
@@ -375,13 +383,7 @@ class Studio:
 
     def set_dataset_name(self, name: str | None) -> None:
         """User-named dataset for the next episodes; ``None``/empty -> one dataset per (robot, task)."""
-        from collection.errors import CollectionError
-        from collection.names import check_name
-
-        try:
-            self.dataset_name = check_name(name, "dataset name") if name else None
-        except CollectionError as e:
-            raise AppError(str(e)) from None
+        self.dataset_name = check_name(name, "dataset name") if name else None
 
     def current_dataset(self) -> str:
         return self.dataset_name or default_dataset_name(self.spec.robot, self.spec.task)
@@ -489,7 +491,7 @@ class Studio:
     def datasets(self):
         """Every dataset under the data dir; one this studio is saving into may read as broken mid-save,
         which is reported as such rather than as damage."""
-        from app.datasets import scan
+        from app.recording import scan
 
         out = []
         for d in scan(self.data_dir):
@@ -499,20 +501,14 @@ class Studio:
         return out
 
     def dataset_path(self, name: str) -> Path:
-        from collection.errors import CollectionError
-        from collection.names import safe_child
-
-        try:
-            path = safe_child(self.data_dir, name, "dataset name")
-        except CollectionError as e:
-            raise AppError(str(e)) from None
+        path = safe_child(self.data_dir, name, "dataset name")
         if not (path / "meta" / "info.json").is_file():
             known = [d.name for d in self.datasets()]
             raise AppError(f"no dataset {name!r} under {self.data_dir}; datasets: {', '.join(known) or 'none'}")
         return path
 
     def annotations(self, name: str):
-        from app.annotate import AnnotationEditor
+        from app.recording import AnnotationEditor
 
         if self.recording.is_busy(name):
             self.wait_saves()
@@ -522,12 +518,12 @@ class Studio:
         """Delete one episode (later ones shift down); returns how many episodes are left."""
         path = self.dataset_path(name)
         self.recording.release(name)
-        from app.annotate import AnnotationEditor
+        from app.recording import AnnotationEditor
 
         return AnnotationEditor(path).delete_episode(episode)
 
     def review(self, name: str, episode: int):
-        from app.review import EpisodeReview
+        from app.recording import EpisodeReview
 
         return EpisodeReview.load(self.dataset_path(name), episode)
 

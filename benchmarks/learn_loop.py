@@ -91,7 +91,7 @@ def _env() -> dict[str, str]:
 
 
 def _evaluate(checkpoint: Path, args) -> dict:
-    from app.eval import EvalConfig, evaluate
+    from app.rollouts import EvalConfig, evaluate
 
     return evaluate(EvalConfig(checkpoint=str(checkpoint), tasks=(args.task,), episodes=args.eval_episodes,
                                robot=args.robot, seed=HELD_OUT_SEED, max_steps=args.eval_steps, workers=0,
@@ -205,8 +205,9 @@ def main() -> None:
         args.episodes, args.max_frames, args.image_size, args.preset = 1, 40, 32, "debug"
         args.steps, args.minutes, args.eval_every, args.eval_episodes, args.eval_steps = 4, 1.0, 1.0, 1, 20
         args.tokenizer_steps = 5
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from sim.env_defaults import configure_environment
+
+    configure_environment()
     import torch
 
     torch.set_num_threads(1)

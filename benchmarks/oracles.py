@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -40,11 +39,12 @@ def main() -> None:
     ap.add_argument("--replay", default=None, metavar="DATASET", help="run the dataset-replay oracle instead")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from sim.env_defaults import configure_environment
+
+    configure_environment()
 
     import sim
-    from app.eval import EvalConfig, evaluate
+    from app.rollouts import EvalConfig, evaluate
 
     rows, reports = [], []
     if args.replay:

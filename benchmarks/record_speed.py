@@ -16,14 +16,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
+from sim.env_defaults import configure_environment
+
+configure_environment()  # before anything imports mujoco, huggingface_hub or tokenizers
 
 from collection import EpisodeAnnotation, Recorder  # noqa: E402
 

@@ -7,10 +7,11 @@ Without ``--task`` it uses a built-in one-box scene; with it, a registered task'
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from sim.env_defaults import configure_environment
+
+configure_environment()  # before anything imports mujoco
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402

@@ -17,15 +17,14 @@ import threading
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
+from sim.env_defaults import configure_environment
+
+configure_environment()  # before anything imports mujoco, huggingface_hub or tokenizers
 
 import numpy as np  # noqa: E402
 
-from app.scene_mirror import SceneMirror  # noqa: E402
-from app.sim_loop import RateMeter  # noqa: E402
+from app.live import RateMeter, SceneMirror, mat_to_quat  # noqa: E402
 from app.studio import Studio, StudioConfig  # noqa: E402
-from app.teleop import mat_to_quat  # noqa: E402
 
 
 def operator(studio: Studio, client: int, stop: threading.Event, hz: float = 30.0) -> None:

@@ -14,17 +14,17 @@
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
-os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from sim.env_defaults import configure_environment  # noqa: E402
+
+configure_environment()  # before anything imports mujoco, huggingface_hub or tokenizers
 
 import torch  # noqa: E402
 

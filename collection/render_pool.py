@@ -158,8 +158,9 @@ _envs: dict[tuple, object] = {}  # (robot, task, fps, image_size) -> the worker'
 
 
 def _init_worker(nice: int) -> None:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from sim.env_defaults import configure_environment
+
+    configure_environment(render_worker=True)  # a spawned process: an entry point of its own
     _die_with_parent()
     if nice:
         try:

@@ -1,46 +1,59 @@
-"""Simulated robots, the 26-D action interface, the mink controller, tasks with rubrics, scripted experts."""
+"""Simulated robots, the 26-D action interface, the mink controller, tasks with rubrics, scripted experts.
 
-import os
+The names below load on first use (``sim.make_env``, ``from sim import Env``), so ``import sim`` and
+``import sim.env_defaults`` do not import mujoco: an entry point can call
+:func:`sim.env_defaults.configure_environment` (which picks mujoco's GL backend) before it does.
+"""
 
-# Offscreen rendering must pick its GL backend before mujoco is first imported (EGL works headless here).
-os.environ.setdefault("MUJOCO_GL", "egl")
+from __future__ import annotations
 
-from sim import action_space, rotations, scene  # noqa: E402
-from sim.chunk_executor import ChunkExecutor, ExecutorLimits  # noqa: E402
-from sim.controller import Controller, ControllerConfig  # noqa: E402
-from sim.env import Env, make_env  # noqa: E402
-from sim.robots import RobotInfo, get_robot, robot_names  # noqa: E402
-from sim.rubric import RubricEvent, RubricTracker  # noqa: E402
-from sim.safety import Fault, SafetyLimits, hold_target, limits_for  # noqa: E402
-from sim.tasks import Expert, Instruction, Layout, RubricStep, SimError, Task, get_task, task_names  # noqa: E402
-from sim.view import SimView  # noqa: E402
+import importlib
 
-__all__ = [
-    "ChunkExecutor",
-    "ExecutorLimits",
-    "Fault",
-    "SafetyLimits",
-    "hold_target",
-    "limits_for",
-    "Controller",
-    "ControllerConfig",
-    "Env",
-    "Expert",
-    "Instruction",
-    "Layout",
-    "RobotInfo",
-    "RubricEvent",
-    "RubricStep",
-    "RubricTracker",
-    "SimError",
-    "SimView",
-    "Task",
-    "action_space",
-    "get_robot",
-    "get_task",
-    "make_env",
-    "robot_names",
-    "rotations",
-    "scene",
-    "task_names",
-]
+_EXPORTS = {
+    "action_space": "sim.action_space",
+    "rotations": "sim.rotations",
+    "scene": "sim.scene",
+    "ChunkExecutor": "sim.chunk_executor",
+    "ExecutorLimits": "sim.chunk_executor",
+    "Controller": "sim.controller",
+    "ControllerConfig": "sim.controller",
+    "Env": "sim.env",
+    "make_env": "sim.env",
+    "RobotInfo": "sim.robots",
+    "get_robot": "sim.robots",
+    "robot_names": "sim.robots",
+    "RubricEvent": "sim.rubric",
+    "RubricTracker": "sim.rubric",
+    "Fault": "sim.safety",
+    "SafetyLimits": "sim.safety",
+    "hold_target": "sim.safety",
+    "limits_for": "sim.safety",
+    "Expert": "sim.tasks",
+    "Instruction": "sim.tasks",
+    "Layout": "sim.tasks",
+    "RubricStep": "sim.tasks",
+    "SimError": "sim.tasks",
+    "Task": "sim.tasks",
+    "get_task": "sim.tasks",
+    "task_names": "sim.tasks",
+    "SimView": "sim.view",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name, f"sim.{name}")  # else a submodule, as once ``import sim`` imported them all
+    try:
+        loaded = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name != module:
+            raise
+        raise AttributeError(f"module 'sim' has no attribute {name!r}") from None
+    value = loaded if module == f"sim.{name}" else getattr(loaded, name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

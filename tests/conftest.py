@@ -2,9 +2,9 @@
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
-os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+from sim.env_defaults import configure_environment
+
+configure_environment()  # what every entry point sets first (MUJOCO_GL, HF_HUB_OFFLINE, ...)
 # Tiny models gain nothing from a second thread, and a busy second core stalls every op (~8 ms each).
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 

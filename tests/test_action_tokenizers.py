@@ -27,7 +27,7 @@ from policy.tokenizer import (
     torch_idct,
     train_rvq,
 )
-from policy.tokenizer.train import main as train_main
+from policy.tokenizer.cli import main as train_main
 
 H = 16
 N_TRAIN, N_VAL = 768, 128
@@ -324,3 +324,14 @@ def test_train_entry_point_reports_error_by_depth(data, tmp_path, capsys):
     assert isinstance(load_action_tokenizer(tmp_path / "fast"), FASTTokenizer)
     assert train_main(["--data", str(tmp_path / "missing.npz"), "--out", str(out)]) == 2
     assert ".npz" in capsys.readouterr().err
+
+
+def test_documented_command_runs_the_entry_point():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    result = subprocess.run([sys.executable, "-m", "policy.tokenizer", "--help"], capture_output=True, text=True,
+                            timeout=120, cwd=Path(__file__).resolve().parents[1])
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("usage: python -m policy.tokenizer ") and "--tokenizer {rvq,fast}" in result.stdout

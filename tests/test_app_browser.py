@@ -6,13 +6,9 @@ Python package; the browser is never downloaded (no ``playwright install``).
 
 from __future__ import annotations
 
-import os
 import shutil
 import socket
 import time
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import numpy as np
 import pytest
@@ -45,8 +41,8 @@ def _project(camera, point: np.ndarray, width: int, height: int) -> np.ndarray:
 
 def _drag_gizmo(page, view, arm: str, width: int, height: int) -> int:
     """Drag ``arm``'s gizmo along its longest-looking arrow; returns how many on_update events arrived."""
+    from app.live.teleop import quat_to_mat
     from app.panels.teleop import GIZMO_SCALE
-    from app.teleop import quat_to_mat
 
     g = view.teleop.gizmos[arm]
     centre, rot = np.array(g.position), quat_to_mat(g.wxyz)

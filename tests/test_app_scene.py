@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import os
 import socket
 import time
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco
 import numpy as np
 import pytest
 
 from app.errors import AppError
-from app.scene_mirror import SceneMirror, capsule_mesh, moving_bodies, visual_geoms
-from app.session import OperatorLock
-from app.sim_loop import SimLoop
+from app.live.scene_mirror import SceneMirror, capsule_mesh, moving_bodies, visual_geoms
+from app.live.session import OperatorLock
+from app.live.sim_loop import SimLoop
 
 
 def _free_port() -> int:

@@ -3,17 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import numpy as np
 import pytest
 
 from app.errors import AppError
+from app.live.teleop import mat_to_quat
 from app.studio import Studio, StudioConfig
-from app.teleop import mat_to_quat
 
 SMALL = dict(image_size=(32, 48), vcodec="h264", write_mcap=True, threads=False, panel_size=32)
 
@@ -215,7 +211,7 @@ def test_resume_appends(recorded, tmp_path):
 
 
 def test_annotation_edits_persist(recorded):
-    from app.annotate import AnnotationEditor
+    from app.recording.annotate import AnnotationEditor
 
     studio, _ = recorded
     name = studio.current_dataset()
@@ -248,7 +244,7 @@ def test_annotation_edits_persist(recorded):
 
 
 def test_review_episode(recorded):
-    from app.review import ReviewScene
+    from app.recording.review import ReviewScene
 
     studio, _ = recorded
     review = studio.review(studio.current_dataset(), 0)

@@ -12,8 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from app.errors import AppError
-from app.jobs import DB_FILE, JobRegistry, TrainJobSpec, child_of, is_our_process, tail_lines
+from app.errors import AppError, safe_child
+from app.jobs import DB_FILE, JobRegistry, TrainJobSpec
+from app.jobs.registry import is_our_process
+from app.jobs.run_files import tail_lines
 from train_fixtures import copy_dataset, subprocess_env, tiny_dataset
 
 QUICK = ("--tokenizer-steps", "20")
@@ -41,7 +43,7 @@ def _wait(predicate, timeout: float, what: str) -> None:
 def test_names_cannot_escape_the_data_dir(tmp_path):
     for bad in ("../x", "a/b", "", ".hidden", "x" * 80):
         with pytest.raises(AppError, match="invalid"):
-            child_of(tmp_path, bad, "dataset")
+            safe_child(tmp_path, bad, "dataset")
     with pytest.raises(AppError, match="choices: co-training, flow-only, stop-gradient"):
         TrainJobSpec(datasets=("d",), strategy="both")
     spec = TrainJobSpec(datasets=("d",), strategy="stop-gradient", tokenizer="fast", loss="velocity", init="runs/a")
@@ -169,7 +171,7 @@ def test_dead_job_is_marked_failed_on_restart(data_dir):
 def test_cli_jobs_list_and_show(data_dir, capsys):
     import argparse
 
-    from app.jobs import add_jobs_parser
+    from app.cli.jobs import add_jobs_parser
 
     parser = argparse.ArgumentParser()
     add_jobs_parser(parser.add_subparsers(dest="command"))

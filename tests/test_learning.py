@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from app.offline_error import row_errors
+from app.rollouts.offline_error import row_errors
 from policy.data.augment import random_shift
 from policy.train.config import RECIPES, TrainConfig
 from sim import action_space as A

@@ -158,6 +158,23 @@ def test_cached_sampling_equals_uncached(model, batch):
     assert not torch.allclose(cached, other)
 
 
+def test_graph_sampler_bookkeeping_matches_eager_sampling_on_cpu(model, builder, batch):
+    """The CUDA-graph path minus the capture: one step per (batch size, prefix length), whose static
+    buffers are refilled for each new batch, gives ``sample_actions``' actions."""
+    from policy.inference.cuda_graph import GraphedSampler, StaticDenoiser
+
+    sampler = GraphedSampler(model, max_graphs=2, denoiser=StaticDenoiser)
+    noise, _ = fixed_noise(batch, model.config)
+    still, moved = ([builder.action_sample({}, "go", state=np.full(14, v))] * 2 for v in (0.0, 0.5))
+    short, short_moved = builder.collate(still), builder.collate(moved)  # one prefix length, two states
+    other = make_batch(builder, seed=1)  # another prefix length
+    assert len({batch.input_ids.shape[1], short.input_ids.shape[1], other.input_ids.shape[1]}) == 3
+    for b in (batch, short, short_moved, batch, other):  # the 3rd and 4th reuse (and refill) a step
+        torch.testing.assert_close(sampler.sample(b, 3, noise), model.sample_actions(b, num_steps=3, noise=noise),
+                                   rtol=0, atol=0)
+    assert list(sampler.graphs) == [(2, batch.input_ids.shape[1]), (2, other.input_ids.shape[1])]  # LRU kept 2
+
+
 def test_generate_text_cached_equals_recomputed(model, builder):
     rng = np.random.default_rng(3)
     sample = builder.multimodal_sample({"front": rng.integers(0, 256, (56, 56, 3), dtype=np.uint8)}, "What is here?")

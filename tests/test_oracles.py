@@ -8,7 +8,7 @@ import pytest
 import sim
 from app.cli import main as cli_main
 from app.errors import AppError
-from app.eval import EvalConfig, evaluate, expert_progress, format_table
+from app.rollouts.eval import EvalConfig, evaluate, expert_progress, format_table
 from sim.tasks.clone import clone_expert
 
 TASK, SIZE = "switch_pressing", (16, 16)

@@ -10,9 +10,9 @@ import torch
 from scipy.spatial.transform import Rotation
 
 import sim
-from app.eval import EvalConfig, check_report, evaluate, format_table, write_report
-from app.policy_worker import PolicyWorker, ThreadPolicy
-from app.rollout import Rollout, RolloutConfig
+from app.rollouts.engine import Rollout, RolloutConfig
+from app.rollouts.eval import EvalConfig, check_report, evaluate, format_table, write_report
+from app.rollouts.policy_worker import PolicyWorker, ThreadPolicy
 from policy.errors import PolicyError
 from policy.inference import InferenceConfig, load_policy, resolve_checkpoint
 from rollout_fixtures import write_debug_run
@@ -321,7 +321,7 @@ def test_fused_kernels_match_plain_path(run_dir, env):
 
 
 def test_ask_answer_groundings_are_drawn_at_camera_scale():
-    from app.ask import POINT_COLOR, annotate_answer
+    from app.rollouts.ask import POINT_COLOR, annotate_answer
     from policy.config import WallOSSConfig
 
     image = np.zeros((96, 96, 3), np.uint8)
@@ -338,7 +338,7 @@ def test_rollout_driver_drives_a_studio_env_in_realtime(run_dir, tmp_path):
     """The studio hook's contract: next_target(fallback) holds until the worker is ready, then drives."""
     import time
 
-    from app.rollout_driver import RolloutDriver, wait_until
+    from app.rollouts.driver import RolloutDriver, wait_until
     from app.studio import Studio, StudioConfig
 
     studio = Studio(StudioConfig(data_dir=tmp_path / "data", threads=False, image_size=SIZE))

@@ -71,8 +71,8 @@ def test_malformed_requests_get_errors_and_server_stays_up(served):
 
 
 def test_rollout_through_the_server_and_a_lost_connection(served):
-    from app.policy_worker import ThreadPolicy
-    from app.rollout import Rollout, RolloutConfig
+    from app.rollouts.engine import Rollout, RolloutConfig
+    from app.rollouts.policy_worker import ThreadPolicy
 
     server, _, _ = served
     env = sim.make_env("aloha", "block_sorting", seed=0, fps=30, image_size=(48, 48))

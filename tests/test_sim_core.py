@@ -22,6 +22,7 @@ class _LiftBox(Task):
 
     name = "test_lift_box"
     title = "Test Lift Box"
+    category = "rigid"
     description = "lift the red box"
     steps = (RubricStep("touch", 3.0, "touch the box"), RubricStep("lift", 7.0, "lift the box"))
     max_steps = 50

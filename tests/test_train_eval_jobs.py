@@ -13,9 +13,10 @@ from pathlib import Path
 
 import pytest
 
+from app.cli.jobs import add_jobs_parser
 from app.errors import AppError
-from app.jobs import (DB_FILE, EVAL_CURVE, JobRegistry, TrainJobSpec, add_jobs_parser, new_eval_curve,
-                      read_eval_curve, record_eval_result, write_eval_curve)
+from app.jobs import DB_FILE, JobRegistry, TrainJobSpec
+from app.jobs.eval_curve import EVAL_CURVE, new_eval_curve, read_eval_curve, record_eval_result, write_eval_curve
 from train_fixtures import DATASET, copy_dataset, subprocess_env, tiny_dataset
 
 SLEEPER = [sys.executable, "-c", "import time; time.sleep(300)"]  # stands in for a running trainer
@@ -43,7 +44,7 @@ def _checkpoint(run: Path, step: int) -> Path:
 
 def _report(progress: float, success: bool, episodes: int = 2) -> dict:
     """A finished evaluation report, built by the same summarise() the eval process uses."""
-    from app.eval import EvalConfig, summarise
+    from app.rollouts.eval import EvalConfig, summarise
 
     results = [{"task": "block_sorting", "robot": "aloha", "seed": i, "steps": 10, "progress": progress,
                 "success": success, "rubric": [], "latency_s": {"median": 0.1}, "faults": [], "chunks": [],
@@ -69,7 +70,7 @@ def _insert_job(data_dir: Path, name: str, spec: TrainJobSpec, pid: int, argv: l
 
 @pytest.mark.parametrize("kw, message", [
     (dict(policy="diffusion"), "unknown policy 'diffusion'; choices: wall-oss, act"),
-    (dict(eval_task="juggling"), "unknown evaluation task 'juggling'; tasks: block_sorting, "),
+    (dict(eval_task="juggling"), r"unknown evaluation task 'juggling'; tasks: .*block_sorting, "),
     (dict(eval_task="block_sorting", eval_episodes=0), "held-out episodes must be between 1 and 100, got 0"),
     (dict(eval_task="block_sorting", eval_episodes=2.5), "held-out episodes must be a whole number, got 2.5"),
     (dict(eval_task="block_sorting", eval_every_minutes=-1), "evaluation interval must be between 0 and 10,080"),
@@ -127,7 +128,7 @@ def test_eval_curve_from_reports_failures_and_reattach(tmp_path, monkeypatch):
         curve = read_eval_curve(run)
         curve["pending"] = {"checkpoint": ckpt.name, "step": 2, "minutes": 1.0, "task": "block_sorting",
                             "out": str(out), "log": str(out.with_suffix(".log")), "started": time.time(),
-                            "pid": done.pid, "argv": ["python", "-m", "app.rollout_cli", "eval"]}
+                            "pid": done.pid, "argv": ["python", "-m", "app.cli", "eval"]}
         write_eval_curve(run, curve)
 
         registry = JobRegistry(tmp_path)

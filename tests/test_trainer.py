@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from policy.errors import PolicyError
-from policy.train import checkpoint as ckpt
+from policy.train import resume_state as ckpt
 from policy.train.cli import add_train_arguments, config_from_args
 from policy.train.config import TrainConfig
 from policy.train.grad_share import gradient_shares, term_weights, vl_expert_params

@@ -191,7 +191,7 @@ def test_not_a_release_is_rejected(tmp_path):
 
 
 def test_eval_and_serving_resolve_a_released_folder_with_its_stats(released):
-    from policy.inference.checkpoint_dir import read_norm_stats, resolve_checkpoint
+    from policy.inference.checkpoint_files import read_norm_stats, resolve_checkpoint
 
     files = resolve_checkpoint(released[1])
     assert files.model_dir == released[1] and files.stats_path.name == "policy_preprocessor.json"

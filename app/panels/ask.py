@@ -1,8 +1,8 @@
 """Ask: a question about the current camera views, answered by the model's text pathway.
 
-The answer comes from a :class:`~app.policy_worker.PolicyWorker` (separate process, KV-cached
+The answer comes from a :class:`~app.rollouts.policy_worker.PolicyWorker` (separate process, KV-cached
 greedy decoding), so the page stays live while the model thinks; ``<point>``/``<box>`` answers
-are drawn on the camera image with cv2 (:mod:`app.ask`). The camera image comes from the studio's
+are drawn on the camera image with cv2 (:mod:`app.rollouts.ask`). The camera image comes from the studio's
 camera feed (:meth:`Studio.render_cameras`), never from the live env: rendering the live env on a
 GUI thread would tie a GL context to that thread and break the next reset, recording's Stop included.
 """
@@ -73,7 +73,7 @@ class AskPanel:
                          daemon=True).start()
 
     def _load_then_ask(self, path, images: dict, question: str) -> None:
-        from app.policy_worker import PolicyWorker
+        from app.rollouts import PolicyWorker
 
         old, self._worker = self._worker, None
         if old is not None:
@@ -119,10 +119,10 @@ class AskPanel:
         if msg["type"] == "error":
             self.answer.content = f"The model could not answer: {msg['message']}"
             return
-        from app.ask import annotate_answer
+        from app.rollouts import annotate_answer
         from policy.config import WallOSSConfig
-        from policy.inference.checkpoint_dir import resolve_checkpoint
-        from policy.model.checkpoint import read_config
+        from policy.inference.checkpoint_files import resolve_checkpoint
+        from policy.model.weights_io import read_config
 
         config: WallOSSConfig = read_config(resolve_checkpoint(self._worker_ckpt).model_dir)
         result = annotate_answer(msg["text"], images, config)

@@ -1,4 +1,4 @@
-"""Live camera panels: head and wrist cameras from the studio's camera feed thread."""
+"""The camera panels' view: head and wrist images from the studio's camera feed (:mod:`app.live.camera_feed`)."""
 
 from __future__ import annotations
 

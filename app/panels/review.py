@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
+from app.live import SceneMirror
 from app.panels.common import PanelContext
-from app.scene_mirror import SceneMirror
 
 CURVE_GROUPS = {  # label -> action dims to plot
     "left arm dx,dy,dz,grip": (0, 1, 2, 9),
@@ -55,7 +55,7 @@ class ReviewPanel:
     # -- loading ---------------------------------------------------------------------------------
 
     def load(self, dataset: str, episode: int) -> None:
-        from app.review import ReviewScene
+        from app.recording import ReviewScene
 
         ctx = self.ctx
         note = ctx.client.add_notification("Loading", f"{dataset} episode {episode}…", loading=True, with_close_button=False)

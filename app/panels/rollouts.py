@@ -26,7 +26,7 @@ NONE = "(no checkpoints under runs/)"
 
 def checkpoint_choices(data_dir: Path) -> list[str]:
     """Run dirs (and checkpoint folders) under ``data_dir/runs``, as paths relative to ``data_dir``."""
-    from policy.inference.checkpoint_dir import TRAINER_FILE, is_run_dir
+    from policy.inference.checkpoint_files import TRAINER_FILE, is_run_dir
 
     runs = Path(data_dir) / "runs"
     if not runs.is_dir():
@@ -107,7 +107,7 @@ class RolloutsPanel:
         self.instruction.value = task.instruction(task.sample_layout(int(self.seed.value))).goal
 
     def _start(self, _) -> None:
-        from app.rollout_driver import RolloutDriver
+        from app.rollouts import RolloutDriver
 
         studio, me = self.ctx.studio, self.ctx.client_id
         if getattr(studio, "driver", None) is not None and studio.driver.active:
@@ -161,7 +161,7 @@ class RolloutsPanel:
         self._loading_since = None
 
     def _evaluate(self, _) -> None:
-        from app.eval import EvalConfig, launch_eval
+        from app.rollouts import EvalConfig, launch_eval
 
         if self._eval_job is not None and self._eval_job.running:
             raise AppError("an evaluation is running already")
@@ -218,7 +218,7 @@ class RolloutsPanel:
         job = self._eval_job
         if job is None or job.running:
             return
-        from app.eval import format_table
+        from app.rollouts import format_table
 
         self._eval_job = None
         try:

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from app.live import mat_to_quat
 from app.panels.common import PanelContext
-from app.teleop import mat_to_quat
 from sim.action_space import ARMS
 
 # Big, thick handles: a thin one is easy to miss, and a missed drag turns the camera instead.

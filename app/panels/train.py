@@ -14,8 +14,19 @@ import time
 from pathlib import Path
 
 from app.errors import AppError
-from app.jobs import (MAX_BATCH, MAX_EVAL_EPISODES, MAX_LR, MAX_MINUTES, MAX_STEPS, MIN_LR, RUNS_DIR, Job,
-                      JobRegistry, TrainJobSpec, read_eval_curve)
+from app.jobs import (
+    MAX_BATCH,
+    MAX_EVAL_EPISODES,
+    MAX_LR,
+    MAX_MINUTES,
+    MAX_STEPS,
+    MIN_LR,
+    RUNS_DIR,
+    Job,
+    JobRegistry,
+    TrainJobSpec,
+    read_eval_curve,
+)
 from app.panels.common import PanelContext
 
 REFRESH_S = 2.0
@@ -43,14 +54,14 @@ def shared_registry(data_dir: str | Path) -> JobRegistry:
 
 
 def dataset_names(data_dir: Path) -> list[str]:
-    from app.datasets import scan
+    from app.recording import scan
 
     return [d.name for d in scan(data_dir) if not d.broken and d.name != RUNS_DIR]
 
 
 def init_choices(data_dir: Path) -> list[str]:
     """Checkpoints of earlier runs (relative to the data dir) and model folders under ``models/``."""
-    from policy.train.checkpoint import list_checkpoints
+    from policy.train.resume_state import list_checkpoints
 
     found = []
     runs = data_dir / RUNS_DIR

@@ -140,6 +140,11 @@ def unnormalize(y: Array, stats: NormStats) -> Array:
     return _like(torch.where(valid, x, 0.0), y)
 
 
+def unnormalize_chunk(normed: torch.Tensor | np.ndarray, stats: NormStats) -> np.ndarray:
+    """A normalised (H, A) model chunk -> (H, 26) float32 chunk-relative targets in robot units."""
+    return np.asarray(unnormalize(torch.as_tensor(normed).float().cpu(), stats).numpy(), dtype=np.float32)
+
+
 def save_stats(stats: Mapping[str, NormStats], path: Path) -> None:
     """Write ``{feature: NormStats}`` (e.g. ``"action"``, ``"observation.state"``) as JSON."""
     payload = {"format": FORMAT, "features": {name: s.to_dict() for name, s in stats.items()}}

@@ -50,9 +50,8 @@ class LeRobotSource:
 
     def __init__(self, root: str | Path, mapping: SourceMapping, repo_id: str | None = None,
                  frame_cache_mb: int = FRAME_CACHE_MB) -> None:
-        # A local dataset must never reach the hub. This only takes effect if huggingface_hub is not
-        # imported yet; the CLI and the tests set HF_HUB_OFFLINE=1 themselves.
-        os.environ.setdefault("HF_HUB_OFFLINE", "1")
+        # A local dataset must never reach the hub: every entry point sets HF_HUB_OFFLINE=1 before
+        # huggingface_hub is imported (sim.env_defaults.configure_environment).
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         self.root = Path(root)

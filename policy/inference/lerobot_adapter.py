@@ -15,9 +15,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from policy.data.normalize import NormStats, normalize
+from policy.data.normalize import NormStats, normalize, unnormalize_chunk
+from policy.data.pipeline import ACTION_STATS
 from policy.errors import PolicyError
-from policy.inference.checkpoint_dir import CheckpointFiles
+from policy.inference.checkpoint_files import CheckpointFiles, read_norm_stats
 
 IMAGE_KEY = "observation.images.{}"
 STATE_KEY = "observation.state"
@@ -47,8 +48,6 @@ class LeRobotPolicy:
 
     def __init__(self, policy, stats: Mapping[str, NormStats], contract: Mapping[str, Any],
                  checkpoint: CheckpointFiles | None = None) -> None:
-        from policy.inference.policy import ACTION_STATS
-
         self.policy = policy.eval()
         self.stats = dict(stats)
         self.contract = dict(contract)
@@ -79,8 +78,6 @@ class LeRobotPolicy:
 
     @torch.no_grad()
     def infer(self, obs: Mapping[str, Any], noise=None) -> dict[str, Any]:
-        from policy.inference.policy import unnormalize_chunk
-
         t0 = time.perf_counter()
         normed = self.policy.predict_action_chunk(self.batch(obs))[0]  # (H, 26)
         actions = unnormalize_chunk(normed, self.action_stats)
@@ -94,8 +91,6 @@ class LeRobotPolicy:
 
 
 def load_lerobot_policy(files: CheckpointFiles, device: str = "cpu") -> LeRobotPolicy:
-    from policy.inference.checkpoint_dir import read_norm_stats
-
     meta = files.meta
     cls = policy_class(meta["policy_type"])
     policy = cls.from_pretrained(str(files.model_dir))

@@ -23,14 +23,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from policy.data.normalize import NormStats, normalize, unnormalize
+from policy.data.normalize import NormStats, normalize, unnormalize_chunk
+from policy.data.pipeline import ACTION_STATS  # the key of the chunk-relative action statistics
 from policy.errors import PolicyError
-from policy.inference.checkpoint_dir import CheckpointFiles, read_norm_stats, resolve_checkpoint
+from policy.inference.checkpoint_files import CheckpointFiles, read_norm_stats, resolve_checkpoint
 from policy.inference.cuda_graph import GraphedSampler, cuda_graphs_available
 from policy.inference.fused import fuse_model, fused_available
+from policy.inference.lerobot_adapter import load_lerobot_policy
+from policy.model import WallOSS
 from policy.sequence import SequenceBuilder
 
-ACTION_STATS = "action"  # the data pipeline's key for chunk-relative action statistics
 STATE_PREFIX = "observation.state"
 SWITCHES = ("auto", "on", "off")
 
@@ -86,11 +88,6 @@ def state_key(stats: Mapping[str, NormStats], source: str | None) -> str | None:
     if len(keys) > 1:
         raise PolicyError(f"the checkpoint has state statistics of several sources {keys}; pass source=")
     return keys[0] if keys else None
-
-
-def unnormalize_chunk(normed: torch.Tensor | np.ndarray, stats: NormStats) -> np.ndarray:
-    """A normalised (H, A) model chunk -> (H, 26) float32 chunk-relative targets in robot units."""
-    return np.asarray(unnormalize(torch.as_tensor(normed).float().cpu(), stats).numpy(), dtype=np.float32)
 
 
 def _check_obs(obs: Mapping[str, Any]) -> None:
@@ -261,12 +258,8 @@ def _train_cameras(meta: Mapping[str, Any]) -> tuple[str, ...] | None:
 def load_policy(checkpoint: str | Path, config: InferenceConfig = InferenceConfig(),
                 cameras: tuple[str, ...] | None = None) -> Policy:
     """A :class:`Policy` from a checkpoint folder, a bare model folder, or a run dir (its latest checkpoint)."""
-    from policy.model import WallOSS
-
     files = resolve_checkpoint(checkpoint)
     if files.meta.get("policy_type"):  # a LeRobot baseline (policy.train.baseline)
-        from policy.inference.lerobot_adapter import load_lerobot_policy
-
         return load_lerobot_policy(files, str(_device(config.device)))
     if files.stats_path is None:
         raise PolicyError(f"checkpoint {files.directory} has no normalisation stats (norm_stats.json)")

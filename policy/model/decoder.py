@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import nn
 
@@ -9,6 +11,19 @@ from policy.config import WallOSSConfig
 from policy.model.mot import KV, MoTLayer
 from policy.model.norm import RMSNorm
 from policy.model.rope import MRoPE
+
+
+@dataclass(frozen=True)
+class StreamInput:
+    """One stream's input to the decoder: its embedded tokens, their M-RoPE positions and attention mask.
+
+    The VL stream's mask is (B, 1, L, P + L) over [cached, new] VL keys; the flow stream's is
+    (B, 1, H, P + L + H) over [VL keys, flow keys] (:mod:`policy.model.mask`).
+    """
+
+    tokens: torch.Tensor  # (B, L, D) VL tokens or (B, H, Da) flow tokens
+    positions: torch.Tensor  # (3, B, L)
+    mask: torch.Tensor
 
 
 class MoTDecoder(nn.Module):
@@ -26,22 +41,26 @@ class MoTDecoder(nn.Module):
 
     def forward(
         self,
-        x_vl: torch.Tensor | None,  # (B, L, D) embedded VL tokens
-        x_act: torch.Tensor | None,  # (B, H, Da) embedded flow tokens
-        pos_vl: torch.Tensor | None,  # (3, B, L)
-        pos_act: torch.Tensor | None,  # (3, B, H)
-        mask_vl: torch.Tensor | None,
-        mask_act: torch.Tensor | None,
+        vl: StreamInput | None = None,
+        act: StreamInput | None = None,
         past: list[KV] | None = None,
         stop_gradient: bool = False,
     ) -> tuple[torch.Tensor | None, torch.Tensor | None, list[KV]]:
-        """-> final-normed VL hidden (B, L, D), action hidden (B, H, Da), per-layer VL keys/values."""
-        rope_vl = self.rotary_emb(pos_vl) if x_vl is not None else None
-        rope_act = self.rotary_emb(pos_act) if x_act is not None else None
+        """-> final-normed VL hidden (B, L, D), action hidden (B, H, Da), per-layer VL keys/values.
+
+        Either stream may be absent: only ``vl`` encodes a prefix (or decodes text tokens after
+        ``past``); only ``act`` runs a denoising step over the cached prefix ``past``.
+        """
+        x_vl = vl.tokens if vl is not None else None
+        x_act = act.tokens if act is not None else None
+        rope_vl = self.rotary_emb(vl.positions) if vl is not None else None
+        rope_act = self.rotary_emb(act.positions) if act is not None else None
+        mask_vl = vl.mask if vl is not None else None
+        mask_act = act.mask if act is not None else None
         cache: list[KV] = []
         for i, layer in enumerate(self.layers):
             x_vl, x_act, kv = layer(
-                x_vl, x_act, rope_vl, rope_act, mask_vl, mask_act,
+                x_vl, x_act, rope_vl=rope_vl, rope_act=rope_act, mask_vl=mask_vl, mask_act=mask_act,
                 past=None if past is None else past[i], stop_gradient=stop_gradient,
             )
             cache.append(kv)

@@ -26,7 +26,7 @@ import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 from safetensors import safe_open
@@ -36,10 +36,8 @@ from torch import nn
 from policy.config import ActionExpertConfig, TextConfig, VisionConfig, WallOSSConfig
 from policy.data.normalize import NormStats
 from policy.errors import PolicyError
+from policy.model.rope import MRoPE
 from policy.text_tokenizer import check_special_tokens, has_tokenizer_files, load_text_tokenizer, save_text_tokenizer
-
-if TYPE_CHECKING:
-    from policy.model.wall_oss import WallOSS
 
 ORIGINAL, NATIVE = "original", "native"
 LAYOUTS = (ORIGINAL, NATIVE)
@@ -326,8 +324,6 @@ def _grow_rows(source: torch.Tensor, rows: int) -> torch.Tensor:
 
 def _rebuild_buffers(model: nn.Module, device: torch.device) -> None:
     """The rotary tables are computed, not stored: recompute those the meta build left empty."""
-    from policy.model.rope import MRoPE
-
     for module in model.modules():
         inv = module._buffers.get("inv_freq")
         if inv is None or not inv.is_meta:
@@ -355,25 +351,21 @@ def _tensors(files: Mapping[str, Path], device: str) -> Iterator[tuple[str, torc
 
 @torch.no_grad()
 def load_release(
+    model: nn.Module,
     path: str | Path,
-    config: WallOSSConfig | None = None,
     device: str | torch.device = "cpu",
     dtype: torch.dtype | None = None,
-) -> WallOSS:
-    """Build on the meta device, check every name and shape, then assign the tensors by value.
+) -> nn.Module:
+    """Check every name and shape of a WallOSS ``model`` built on the meta device (from
+    ``config_from_release(path, ...)``), then assign the release's tensors to it by value.
 
     ``dtype`` None keeps the stored dtypes. The report is at ``model.load_report`` and the
     source config at ``model.release_config`` (saving writes its extra fields back).
     """
-    from policy.model.wall_oss import WallOSS
-
-    path, device = Path(path), torch.device(device)
-    cfg = config_from_release(path, config)
+    path, device, cfg = Path(path), torch.device(device), model.config
     tokenizer = release_tokenizer(path, cfg)  # before the weights: a mismatch fails fast
     files = weight_files(path)
     layout = detect_layout(files)
-    with torch.device("meta"):
-        model = WallOSS(cfg)
     params = dict(model.named_parameters())
     groups = release_groups(model)
     ignored, resized = _check(groups, params, _shapes(files), layout, cfg, path)
@@ -425,7 +417,7 @@ def release_state_dict(model: nn.Module, layout: str = NATIVE) -> dict[str, torc
             for key, ours in release_groups(model).items()}
 
 
-def save_release(model: WallOSS, directory: str | Path, stats: Mapping[str, NormStats] | None = None,
+def save_release(model: nn.Module, directory: str | Path, stats: Mapping[str, NormStats] | None = None,
                  layout: str = NATIVE) -> Path:
     """Write ``model`` (and, given, the ``action`` / ``observation.state`` statistics) in a released layout.
 
@@ -451,7 +443,7 @@ def save_release(model: WallOSS, directory: str | Path, stats: Mapping[str, Norm
     return directory
 
 
-def write_release_tokenizer(model: WallOSS, directory: Path) -> list[str]:
+def write_release_tokenizer(model: nn.Module, directory: Path) -> list[str]:
     """The model's tokenizer (a release's own, else the offline default with the placeholders) and the
     release's other processor files: a fine-tune keeps tokenizing as the release did, and the folder
     is complete for loaders that read the tokenizer from it."""

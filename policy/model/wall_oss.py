@@ -11,10 +11,12 @@ from torch import nn
 from policy.batch import IGNORE_INDEX, Batch
 from policy.config import WallOSSConfig
 from policy.errors import PolicyError
-from policy.model import flow
+from policy.model import flow, release, weights_io
 from policy.model.action_head import ActionHead
-from policy.model.decoder import MoTDecoder
-from policy.model.mask import flow_mask, vl_mask
+from policy.model.decoder import MoTDecoder, StreamInput
+from policy.model.denoise import flow_layout, initial_noise, sample_cached
+from policy.model.hf_loading import config_from_qwen2_5_vl, load_qwen2_5_vl_weights
+from policy.model.mask import vl_mask
 from policy.model.mot import KV
 from policy.model.rope import text_positions
 from policy.model.vision import build_vision_tower
@@ -75,30 +77,24 @@ class WallOSS(nn.Module):
             )
         return x.masked_scatter(is_image[..., None], image_tokens)
 
-    def _flow_stream(self, batch: Batch, noisy: torch.Tensor, tau: torch.Tensor):
+    def _vl_stream(self, batch: Batch) -> StreamInput:
+        return StreamInput(self.embed_prefix(batch), batch.position_ids, vl_mask(batch.attention_mask))
+
+    def _flow_stream(self, batch: Batch, noisy: torch.Tensor, tau: torch.Tensor) -> StreamInput:
         tokens = self.action_head.embed(noisy, batch.dof_mask, tau)  # (B, H, Da)
-        horizon = noisy.shape[1]
-        positions = text_positions(batch.flow_position, horizon)  # (3, B, H): right after the prefix
-        mask = flow_mask(batch.attention_mask, batch.token_types, horizon)
-        return tokens, positions, mask
+        return StreamInput(tokens, *flow_layout(batch, noisy.shape[1]))
 
     def forward(
         self, batch: Batch, noisy: torch.Tensor, tau: torch.Tensor, stop_gradient: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Uncached joint pass -> VL hidden (B, L, D), velocity (B, H, A)."""
-        x_vl = self.embed_prefix(batch)
-        tokens, pos_act, mask_act = self._flow_stream(batch, noisy, tau)
-        h_vl, h_act, _ = self.decoder(
-            x_vl, tokens, batch.position_ids, pos_act, vl_mask(batch.attention_mask), mask_act,
-            stop_gradient=stop_gradient,
-        )
+        vl = self._vl_stream(batch)
+        h_vl, h_act, _ = self.decoder(vl=vl, act=self._flow_stream(batch, noisy, tau), stop_gradient=stop_gradient)
         return h_vl, self.action_head.velocity(h_act)
 
     def encode_prefix(self, batch: Batch) -> tuple[torch.Tensor, list[KV]]:
         """VL stream only -> final hidden (B, L, D) and the per-layer key/value cache."""
-        h_vl, _, cache = self.decoder(
-            self.embed_prefix(batch), None, batch.position_ids, None, vl_mask(batch.attention_mask), None
-        )
+        h_vl, _, cache = self.decoder(vl=self._vl_stream(batch))
         return h_vl, cache
 
     # ----------------------------------------------------------------- training
@@ -147,28 +143,19 @@ class WallOSS(nn.Module):
     ) -> torch.Tensor:
         """Euler-integrate the flow from noise (t = 0) to t = s -> normalised actions (B, H, A); masked DoFs are 0.
 
-        With ``use_cache`` the prefix is encoded once and its keys/values serve every step.
+        With ``use_cache`` the prefix is encoded once and its keys/values serve every step
+        (:func:`policy.model.denoise.sample_cached`, the path the CUDA graph replays).
         """
         cfg = self.config
         steps = cfg.flow.num_steps if num_steps is None else num_steps
-        shape = (batch.batch_size, cfg.action.horizon, cfg.action.action_dim)
-        dtype = self.action_head.dtype
-        noise = torch.randn(shape, device=batch.input_ids.device) if noise is None else noise.float()
         if use_cache:
-            _, cache = self.encode_prefix(batch)
-            tau0 = torch.zeros(shape[0], device=noise.device)
-            _, pos_act, mask_act = self._flow_stream(batch, noise.to(dtype), tau0)
+            return sample_cached(self, batch, steps, noise)
+        dtype = self.action_head.dtype
 
-            def velocity_fn(x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-                tokens = self.action_head.embed(x.to(dtype), batch.dof_mask, tau)
-                _, h_act, _ = self.decoder(None, tokens, None, pos_act, None, mask_act, past=cache)
-                return self.action_head.velocity(h_act)
-        else:
+        def velocity_fn(x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+            return self(batch, x.to(dtype), tau)[1]
 
-            def velocity_fn(x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-                return self(batch, x.to(dtype), tau)[1]
-
-        actions = flow.euler_sample(velocity_fn, noise, steps, end=cfg.flow.time_scale)
+        actions = flow.euler_sample(velocity_fn, initial_noise(cfg, batch, noise), steps, end=cfg.flow.time_scale)
         return actions * batch.dof_mask[:, None, :]
 
     @torch.no_grad()
@@ -192,7 +179,7 @@ class WallOSS(nn.Module):
             valid = torch.cat([valid, valid.new_ones(valid.shape[0], 1)], dim=1)
             x = self.decoder.embed_tokens(token)[:, None]
             h, _, cache = self.decoder(
-                x, None, text_positions(next_pos + step, 1), None, valid[:, None, None, :], None, past=cache
+                vl=StreamInput(x, text_positions(next_pos + step, 1), valid[:, None, None, :]), past=cache
             )
             token = self.lm_head(h[:, -1])[:, :vocab].argmax(-1)
             out.append(token)
@@ -203,9 +190,8 @@ class WallOSS(nn.Module):
 
     # ----------------------------------------------------------------- persistence
     def save_pretrained(self, directory: str | Path) -> Path:
-        from policy.model.checkpoint import save_checkpoint
-
-        return save_checkpoint(self, directory)
+        """Write a WallOSS model folder (``config.json`` + ``model.safetensors``, :mod:`policy.model.weights_io`)."""
+        return weights_io.save_weights(self, directory)
 
     @classmethod
     def build(cls, config: WallOSSConfig, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32) -> WallOSS:
@@ -223,12 +209,10 @@ class WallOSS(nn.Module):
         cls, directory: str | Path, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32
     ) -> WallOSS:
         """A WallOSS checkpoint folder, or a folder in one of the released Wall-OSS-0.5 layouts."""
-        from policy.model.checkpoint import load_checkpoint
-        from policy.model.release import is_release_dir
-
-        if is_release_dir(directory):
+        if release.is_release_dir(directory):
             return cls.from_wall_oss(directory, device=device, dtype=dtype)
-        return load_checkpoint(directory, device, dtype)
+        model = cls.build(weights_io.read_config(directory), device, dtype)
+        return weights_io.load_weights(model, directory, device)
 
     @classmethod
     def from_wall_oss(
@@ -243,15 +227,14 @@ class WallOSS(nn.Module):
         Dims come from its config.json and weights; ``config`` supplies the rest (e.g. the run's
         action-code vocabulary, appended to the embedding). Report: ``model.load_report``.
         """
-        from policy.model.release import load_release
-
-        return load_release(path, config, device, dtype)
+        config = release.config_from_release(path, config)
+        with torch.device("meta"):  # built without memory; the release's tensors are then assigned by value
+            model = cls(config)
+        return release.load_release(model, path, device, dtype)
 
     def save_wall_oss(self, directory: str | Path, stats=None, layout: str = "native") -> Path:
         """Write the released layout (LeRobot's ``wall_oss_05`` folder by default), with q01/q99 stats if given."""
-        from policy.model.release import save_release
-
-        return save_release(self, directory, stats, layout)
+        return release.save_release(self, directory, stats, layout)
 
     @classmethod
     def from_qwen2_5_vl(
@@ -266,8 +249,6 @@ class WallOSS(nn.Module):
         VL-expert dims come from the checkpoint's config.json; the Action expert (and the flow,
         loss and sequence settings) from ``config``, or width = MLP = the VL width when omitted.
         """
-        from policy.model.hf_loading import config_from_qwen2_5_vl, load_qwen2_5_vl_weights
-
         model = cls.build(config_from_qwen2_5_vl(path, config), device, dtype)
         model.load_report = load_qwen2_5_vl_weights(model, path)
         return model

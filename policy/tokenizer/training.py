@@ -1,4 +1,7 @@
-"""``train_rvq``: fit a Vision-Aligned RVQ tokenizer on action chunks (the CLI lives in ``train.py``)."""
+"""``train_rvq``: fit a Vision-Aligned RVQ tokenizer on action chunks.
+
+This is the Python API; the command line (``python -m policy.tokenizer``) is :mod:`policy.tokenizer.cli`.
+"""
 
 from __future__ import annotations
 

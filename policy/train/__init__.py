@@ -30,9 +30,9 @@ _LAZY = {
     "gradient_shares": "policy.train.grad_share",
     "MetricsWriter": "policy.train.metrics",
     "read_metrics": "policy.train.metrics",
-    "latest_checkpoint": "policy.train.checkpoint",
-    "list_checkpoints": "policy.train.checkpoint",
-    "open_checkpoint": "policy.train.checkpoint",
+    "latest_checkpoint": "policy.train.resume_state",
+    "list_checkpoints": "policy.train.resume_state",
+    "open_checkpoint": "policy.train.resume_state",
     "add_train_parser": "policy.train.cli",
 }
 

@@ -108,7 +108,7 @@ class _Batches:
 
 def _save(run: Path, step: int, policy, tset, config: BaselineConfig) -> Path:
     from policy.data.normalize import save_stats
-    from policy.train import checkpoint as ckpt
+    from policy.train import resume_state as ckpt
 
     plan = ckpt.SavePlan(run, step)
     plan.prepare()
@@ -169,6 +169,9 @@ def train_baseline(config: BaselineConfig, progress: bool = True) -> dict[str, A
 
 
 def main(argv: list[str] | None = None) -> int:
+    from sim.env_defaults import configure_environment
+
+    configure_environment()
     ap = argparse.ArgumentParser(prog="python -m policy.train.baseline", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dataset", action="append", required=True)

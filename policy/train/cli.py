@@ -75,12 +75,12 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, dict[str, A
     given = given_options(args)
     if args.resume and "datasets" not in given:
         # Resume needs only --out: the saved config supplies the rest.
-        from policy.train import checkpoint
+        from policy.train import resume_state
 
-        found = checkpoint.latest_checkpoint(given["out"])
+        found = resume_state.latest_checkpoint(given["out"])
         if found is None:
             raise PolicyError(f"--resume: {given['out']} has no checkpoint yet; give --dataset to start it")
-        saved = checkpoint.open_checkpoint(found).meta["train_config"]
+        saved = resume_state.open_checkpoint(found).meta["train_config"]
         return TrainConfig.from_dict({**saved, "out": given["out"]}), given
     if "datasets" not in given:
         raise PolicyError("give at least one --dataset DIR")
@@ -98,7 +98,7 @@ def run_from_args(args: argparse.Namespace) -> int:
 
 
 def add_train_parser(sub) -> argparse.ArgumentParser:
-    """``wall-studio train``: for app/cli.py's subparsers."""
+    """``wall-studio train``: for a parent command line's subparsers."""
     p = sub.add_parser("train", help="fine-tune Wall-OSS on recorded datasets (also under torchrun)")
     add_train_arguments(p)
     p.set_defaults(func=run_from_args)
@@ -106,9 +106,9 @@ def add_train_parser(sub) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None, prog: str = "python -m policy.train") -> int:
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+    from sim.env_defaults import configure_environment
+
+    configure_environment()
     parser = add_train_arguments(argparse.ArgumentParser(prog=prog, description=__doc__))
     args = parser.parse_args(argv)
     try:

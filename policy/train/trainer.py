@@ -33,7 +33,7 @@ from policy.model import WallOSS
 from policy.model.release import ACTION_FEATURE, STATE_FEATURE, is_release_dir, read_release_stats
 from policy.params import optimizer_params
 from policy.sequence import SequenceBuilder
-from policy.train import checkpoint as ckpt
+from policy.train import resume_state as ckpt
 from policy.train import distributed
 from policy.train.collectives import broadcast_module_
 from policy.train.config import TOKENIZER_KINDS, TrainConfig

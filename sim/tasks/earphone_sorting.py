@@ -100,7 +100,7 @@ class EarphoneSorting(Task):
     def sample_layout(self, seed: int) -> Layout:
         rng = np.random.default_rng(seed)
         # Both tables' nearest usable spots are > 0.85 m from the arms' mounts at the start: beyond the
-        # ViperX's full stretch (see ``test_tasks_b``).
+        # ViperX's full stretch (see ``test_tasks_vessels_and_mobile``).
         side = [float(rng.uniform(0.0, 0.2)), float(rng.uniform(1.28, 1.35))]
         near_y = side[1] - SIDE_TABLE_SIZE[1] / 2
         ear = [side[0] + float(rng.uniform(-0.1, 0.1)), near_y + float(rng.uniform(0.08, 0.13))]

@@ -45,7 +45,7 @@ TRAVEL = 0.008
 PRESSED = 0.005  # slide displacement [m] that counts as pressed
 # Base centre to the console's near face when pressing: the chassis front (0.30) plus a gap.
 STANDOFF = 0.35
-PRESS_LIFT = 0.35  # the lift's top: a top-down press needs it (see ``test_tasks_b``)
+PRESS_LIFT = 0.35  # the lift's top: a top-down press needs it (see ``test_tasks_vessels_and_mobile``)
 TUCK = np.array([0.0, 0.0, 0.06])  # base frame, from the rest pose: fingers well above the caps
 
 

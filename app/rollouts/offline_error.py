@@ -37,8 +37,8 @@ def offline_error(checkpoint: str, dataset: str, episodes: int = 4, every: int =
     """Run the checkpoint on every ``every``-th frame of the first ``episodes`` episodes of ``dataset``."""
     import torch
 
-    from policy.inference import load_policy
     from policy.data import PipelineConfig, TrainingSet
+    from policy.inference import load_policy
     from policy.train.data import open_sources
 
     if every < 1 or episodes < 1:

@@ -25,8 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from app.errors import AppError
-from app.priority import SAVE_NICE, lower_once
-from app.render_twin import EnvSpec
+from app.live import SAVE_NICE, EnvSpec, lower_once
 from collection.encoding import DEFAULT_CODEC
 from collection.render_pool import PooledRenderer, RenderPool, Scene
 

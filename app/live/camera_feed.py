@@ -1,6 +1,6 @@
-"""Live camera panels: the robot's cameras at panel size, rendered in their own thread.
+"""Camera streaming: renders the live robot's cameras at panel size on the feed's own thread.
 
-The feed renders from the newest tick snapshot only (stale ticks are skipped), on its own render twin,
+This is the logic behind the camera panels (their view is :mod:`app.panels.cameras`). The feed renders from the newest tick snapshot only (stale ticks are skipped), on its own render twin,
 so a slow software rasteriser lowers the panel rate but never the control rate. Other panels that need
 an image of the live scene (Ask) ask the feed with :meth:`CameraFeed.render_now`, which renders on the
 feed's thread: the twin's GL contexts are bound to it, and a render from any other thread would fail.
@@ -18,10 +18,10 @@ from typing import Callable
 import numpy as np
 
 from app.errors import AppError
-from app.latest import Latest
-from app.priority import CAMERA_NICE, lower_current_thread
-from app.render_twin import EnvSpec, RenderTwin
-from app.sim_loop import RateMeter
+from app.live.latest import Latest
+from app.live.priority import CAMERA_NICE, lower_current_thread
+from app.live.render_twin import EnvSpec, RenderTwin
+from app.live.sim_loop import RateMeter
 
 
 @dataclass(frozen=True)

@@ -46,10 +46,9 @@ def _handle(policy, req: dict) -> dict:
 
 def worker_main(checkpoint: str, config: dict, requests, responses, threads: int) -> None:
     """The worker process: load, announce metadata, then answer until a ``None`` request."""
-    import os
+    from sim.env_defaults import configure_environment
 
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    configure_environment()  # a spawned process: an entry point of its own
     import torch
 
     from policy.inference import InferenceConfig, load_policy

@@ -1,32 +1,34 @@
-"""WallOSS checkpoints: ``config.json`` + ``model.safetensors`` (no pickle)."""
+"""A WallOSS model folder: ``config.json`` + ``model.safetensors`` (no pickle), plus the text tokenizer
+the model carries, if any.
+
+This module knows the files, not the model class: ``WallOSS.save_pretrained`` / ``from_pretrained``
+(in :mod:`policy.model.wall_oss`) build the model and call these functions, so the dependency runs
+one way only.
+"""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-import torch
 from safetensors.torch import load_model, save_model
+from torch import nn
 
 from policy.config import WallOSSConfig
 from policy.errors import PolicyError
-
-if TYPE_CHECKING:
-    from policy.model.wall_oss import WallOSS
+from policy.text_tokenizer import has_tokenizer_files, load_text_tokenizer, model_text_tokenizer, save_text_tokenizer
 
 FORMAT = "wall-oss-checkpoint/1"
 CONFIG_FILE, WEIGHTS_FILE = "config.json", "model.safetensors"
 
 
-def save_checkpoint(model: WallOSS, directory: str | Path) -> Path:
+def save_weights(model: nn.Module, directory: str | Path) -> Path:
+    """Write a WallOSS ``model`` (its ``config`` and parameters, and its text tokenizer) into ``directory``."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     payload = {"format": FORMAT, "config": model.config.to_dict()}
     (directory / CONFIG_FILE).write_text(json.dumps(payload, indent=2))
     save_model(model, str(directory / WEIGHTS_FILE))  # drops the tied LM-head duplicate
-    from policy.text_tokenizer import model_text_tokenizer, save_text_tokenizer
-
     tokenizer = model_text_tokenizer(model)
     if tokenizer is not None:  # e.g. a released model's own: a checkpoint keeps tokenizing as it trained
         save_text_tokenizer(tokenizer, directory)
@@ -43,20 +45,16 @@ def read_config(directory: str | Path) -> WallOSSConfig:
     return WallOSSConfig.from_dict(payload["config"])
 
 
-def load_checkpoint(
-    directory: str | Path, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32
-) -> WallOSS:
-    from policy.model.wall_oss import WallOSS
-
-    config = read_config(directory)
+def load_weights(model: nn.Module, directory: str | Path, device: str = "cpu") -> nn.Module:
+    """Fill ``model`` (built from ``read_config(directory)``) with the folder's weights and text tokenizer."""
     weights = Path(directory) / WEIGHTS_FILE
     if not weights.is_file():
         raise PolicyError(f"no {WEIGHTS_FILE} in {directory}")
-    model = WallOSS.build(config, device, dtype)
     missing, unexpected = load_model(model, str(weights), strict=False, device=str(device))
     if missing or unexpected:
-        raise PolicyError(f"checkpoint {directory} does not match its config: missing {missing[:5]}, unexpected {unexpected[:5]}")
-    from policy.text_tokenizer import has_tokenizer_files, load_text_tokenizer
-
-    model.text_tokenizer = load_text_tokenizer(directory, config.tokens) if has_tokenizer_files(directory) else None
+        raise PolicyError(
+            f"checkpoint {directory} does not match its config: missing {missing[:5]}, unexpected {unexpected[:5]}"
+        )
+    has_tokenizer = has_tokenizer_files(directory)
+    model.text_tokenizer = load_text_tokenizer(directory, model.config.tokens) if has_tokenizer else None
     return model

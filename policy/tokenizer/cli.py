@@ -1,4 +1,5 @@
-"""Command line: ``python -m policy.tokenizer.train`` (``train_rvq`` in ``training.py`` is the Python API).
+"""Command line: ``python -m policy.tokenizer`` fits an action tokenizer (``train_rvq`` in ``training.py`` is
+the Python API).
 
 Data format (until dataset loading lands, the entry point reads one ``.npz``):
 
@@ -11,8 +12,8 @@ Data format (until dataset loading lands, the entry point reads one ``.npz``):
 
 Example::
 
-  python -m policy.tokenizer.train --data chunks.npz --out runs/tok --steps 2000 --preset base
-  python -m policy.tokenizer.train --data chunks.npz --out runs/fast --tokenizer fast --vocab-size 1024
+  python -m policy.tokenizer --data chunks.npz --out runs/tok --steps 2000 --preset base
+  python -m policy.tokenizer --data chunks.npz --out runs/fast --tokenizer fast --vocab-size 1024
 
 10% of the chunks (at least one) are held out; the reconstruction MSE per RVQ depth on them is
 printed and written with the loss history to ``DIR/train_report.json``.
@@ -68,7 +69,7 @@ def split(arrays: Arrays, val_frac: float, seed: int) -> tuple[Arrays, Arrays]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m policy.tokenizer.train", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m policy.tokenizer", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help=".npz with actions, dof_mask, state, visual, next_obs")
     p.add_argument("--out", required=True, help="folder to save the tokenizer into")

@@ -1,4 +1,9 @@
-"""Tabletop tasks of set A: rubrics on hand-placed states, seeded layouts, instructions, prop builders, experts."""
+"""Tabletop sorting, pressing and stacking tasks: block sorting, colour block sorting, fruit sorting,
+switch pressing and ring stacking.
+
+Rubrics on hand-placed states, seeded layouts, instructions, prop builders, placement and arm
+primitives, and the scripted experts (aloha, and one on mobile_aloha).
+"""
 
 from __future__ import annotations
 

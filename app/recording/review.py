@@ -107,7 +107,7 @@ class ReviewScene:
     """A review env that shows one recorded physics state; built from the episode's (robot, task, seed)."""
 
     def __init__(self, robot: str, task: str, seed: int, fps: int) -> None:
-        from app.render_twin import EnvSpec, make_env
+        from app.live import EnvSpec, make_env
 
         self.spec = EnvSpec(robot, task, int(seed), int(fps))
         self.env = make_env(self.spec)

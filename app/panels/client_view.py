@@ -6,6 +6,7 @@ can hide the live robot in that browser only.
 
 from __future__ import annotations
 
+from app.live import SceneMirror
 from app.panels.annotate import AnnotatePanel
 from app.panels.cameras import CameraPanel
 from app.panels.common import PanelContext
@@ -15,7 +16,6 @@ from app.panels.recording import RecordingPanel
 from app.panels.review import ReviewPanel
 from app.panels.rubric import RubricPanel
 from app.panels.teleop import TeleopPanel
-from app.scene_mirror import SceneMirror
 
 CAMERA_POSITION = (-0.45, 0.0, 1.5)
 CAMERA_LOOK_AT = (0.5, -0.28, 0.85)

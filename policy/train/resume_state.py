@@ -1,4 +1,5 @@
-"""Training checkpoints: one folder per save, written atomically, plus a ``latest`` pointer.
+"""Resume state: everything a training run needs to continue (model, optimizer, schedulers, RNG, data
+position, statistics, tokenizer), one folder per save, written atomically, plus a ``latest`` pointer.
 
     RUN_DIR/
       latest                        text: "checkpoints/step_000100"

@@ -1,7 +1,7 @@
 """Headless evaluation: N seeded rollouts per task, rubric-scored, as a table and JSON.
 
 Episode ``i`` of a task uses layout seed ``seed + i``, the torch seed ``seed + i`` for the flow noise
-and the virtual clock (see :mod:`app.rollout`), so a result does not depend on how busy the machine
+and the virtual clock (see :mod:`app.rollouts.engine`), so a result does not depend on how busy the machine
 is. Episodes run in parallel processes (``spawn``; ``min(cores, episodes)`` workers unless told),
 each of which loads the policy once and answers on a thread.
 """
@@ -38,11 +38,11 @@ class EvalConfig:
     threads: int = 1  # torch threads per worker process
     source: str | None = None  # whose state statistics, for a checkpoint trained on several datasets
     horizon: int | None = None  # chunk rows executed before the next chunk takes over; None = one second
-    oracle: str | None = None  # "expert" / "replay" instead of a checkpoint (app.oracles)
+    oracle: str | None = None  # "expert" / "replay" instead of a checkpoint (app.rollouts.oracles)
     dataset: str | None = None  # the recorded dataset the replay oracle replays
 
     def __post_init__(self) -> None:
-        from app.oracles import ORACLES
+        from app.rollouts.oracles import ORACLES
 
         if self.oracle is not None and self.oracle not in ORACLES:
             raise AppError(f"unknown oracle {self.oracle!r}; valid: {', '.join(ORACLES)}")
@@ -67,17 +67,18 @@ class EpisodeJob:
 
 def _init_worker(config: EvalConfig) -> None:
     global _POLICY
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from sim.env_defaults import configure_environment
+
+    configure_environment()  # a spawned worker process: an entry point of its own
     import torch
 
     torch.set_num_threads(max(1, config.threads))
     if config.oracle == "replay":
-        from app.oracles import replay_episodes
+        from app.rollouts.oracles import replay_episodes
 
         _POLICY = replay_episodes(config.dataset)[0]  # the training set; each episode makes its oracle
     elif config.oracle is None:
-        from app.policy_worker import ThreadPolicy
+        from app.rollouts.policy_worker import ThreadPolicy
         from policy.inference import InferenceConfig, load_policy
 
         _POLICY = ThreadPolicy(load_policy(config.checkpoint, InferenceConfig(source=config.source)))
@@ -85,8 +86,8 @@ def _init_worker(config: EvalConfig) -> None:
 
 def _episode_policy(job: EpisodeJob, env, config: EvalConfig):
     """The policy source of one episode: the worker's checkpoint, or an oracle bound to ``env``."""
-    from app.oracles import ExpertOracle, ReplayOracle
-    from app.policy_worker import ThreadPolicy
+    from app.rollouts.oracles import ExpertOracle, ReplayOracle
+    from app.rollouts.policy_worker import ThreadPolicy
 
     if config.oracle == "expert":
         return ThreadPolicy(ExpertOracle(env))
@@ -115,7 +116,7 @@ def _episode(job: EpisodeJob, config: EvalConfig) -> dict[str, Any]:
     import torch
 
     import sim
-    from app.rollout import Rollout, RolloutConfig
+    from app.rollouts.engine import Rollout, RolloutConfig
 
     torch.manual_seed(job.seed)
     env = sim.make_env(job.robot, job.task, seed=job.seed, fps=config.fps, image_size=tuple(config.image_size))
@@ -163,7 +164,7 @@ def episode_jobs(config: EvalConfig) -> list[EpisodeJob]:
     import sim
 
     if config.oracle == "replay":
-        from app.oracles import replay_episodes
+        from app.rollouts.oracles import replay_episodes
 
         _, rows = replay_episodes(config.dataset, config.episodes)
         return [EpisodeJob(r["task"], r["robot"], r["seed"], r["episode"], r["demo_progress"]) for r in rows]
@@ -298,7 +299,7 @@ def check_report(report: dict[str, Any]) -> None:
 
 @dataclass
 class EvalJob:
-    """An evaluation running in the background (``python -m app.rollout_cli eval``), writing ``out``."""
+    """An evaluation running in the background (``python -m app.cli eval``), writing ``out``."""
 
     process: Any  # subprocess.Popen
     out: Path
@@ -333,7 +334,7 @@ def launch_eval(config: EvalConfig, out: str | Path) -> EvalJob:
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    argv = [sys.executable, "-m", "app.rollout_cli", "eval", "--checkpoint", config.checkpoint,
+    argv = [sys.executable, "-m", "app.cli", "eval", "--checkpoint", config.checkpoint,
             "--episodes", str(config.episodes), "--robot", config.robot, "--seed", str(config.seed),
             "--fps", str(config.fps), "--image-size", str(config.image_size[0]), "--json", str(out)]
     for t in config.tasks:
@@ -345,9 +346,10 @@ def launch_eval(config: EvalConfig, out: str | Path) -> EvalJob:
     if not config.smooth:
         argv.append("--raw")
     log = out.with_suffix(".log")
-    root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    root = Path(__file__).resolve().parents[2]  # the project root, where ``-m app.cli`` resolves
+    from sim.env_defaults import child_environment
+
     with log.open("ab") as fh:
-        proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=root, env=env,
-                                start_new_session=True)
+        proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=root,
+                                env=child_environment(), start_new_session=True)
     return EvalJob(proc, out, log)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import AppError
-from app.rollout import ChunkEvent, Rollout, RolloutConfig
+from app.rollouts.engine import ChunkEvent, Rollout, RolloutConfig
 from sim import action_space as A
 
 STATES = ("loading", "running", "done", "stopped", "failed")
@@ -67,7 +67,7 @@ class RolloutDriver:
         threading.Thread(target=self._load, name="wall-policy-load", daemon=True).start()
 
     def _load(self) -> None:
-        from app.policy_worker import PolicyWorker
+        from app.rollouts.policy_worker import PolicyWorker
 
         try:
             worker = PolicyWorker(self.checkpoint, threads=self.threads)

@@ -8,14 +8,11 @@ A folder is a dataset when it holds ``meta/info.json``. Anything that goes wrong
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.errors import AppError
 from app.jobs import RUNS_DIR
-
-os.environ.setdefault("HF_HUB_OFFLINE", "1")  # reading a local dataset must never reach for the hub
 
 
 @dataclass(frozen=True)

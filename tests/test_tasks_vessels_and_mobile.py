@@ -1,4 +1,5 @@
-"""Tasks B: cup grasping, pot lid covering, spoon-in-bowl, sequential button press, earphone sorting.
+"""Vessel and mobile tasks: cup grasping, pot lid covering, spoon-in-bowl (vessels and utensils), and
+sequential button press and earphone sorting (which need mobile_aloha's base, lift and head).
 
 Rubrics are checked on hand-placed states (objects posed straight into goal and non-goal
 configurations); layouts for determinism and variety; the mobile tasks for needing the base, lift

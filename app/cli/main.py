@@ -1,22 +1,18 @@
-"""wall-studio: the command line of Wall Studio.
+"""wall-studio: the command line of Wall Studio; its entry point, and the commands of its own
+(``tasks``, ``demos``, ``model-info``, ``serve``).
 
-Each subcommand imports what it needs lazily, so `wall-studio tasks` starts in well under a second.
+The other commands' parsers and handlers sit beside this module by concern: :mod:`app.cli.jobs`
+(``train``, ``jobs``) and :mod:`app.cli.rollouts` (``eval``, ``offline-error``, ``ask``,
+``serve-policy``). Each subcommand imports what it needs lazily, so `wall-studio tasks` starts in well
+under a second; :func:`main` sets the process environment (:mod:`sim.env_defaults`) before any of it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
-
-
-def _env_defaults() -> None:
-    # Offscreen rendering and no hub access: this studio never downloads at run time.
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 
 
 def cmd_tasks(args: argparse.Namespace) -> int:
@@ -120,17 +116,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--open", action="store_true", help="open the page in this machine's browser")
     p.set_defaults(func=cmd_serve)
 
-    from app.jobs import add_jobs_parser, add_train_parser
-    from app.rollout_cli import add_rollout_parsers
+    from app.cli.jobs import add_jobs_parser, add_train_parser
+    from app.cli.rollouts import add_rollout_parsers
 
     add_train_parser(sub)
     add_jobs_parser(sub)
-    add_rollout_parsers(sub)  # eval, ask, serve-policy
+    add_rollout_parsers(sub)  # eval, offline-error, ask, serve-policy
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    _env_defaults()
+    from sim.env_defaults import configure_environment
+
+    configure_environment()  # first: mujoco, huggingface_hub and tokenizers read it when first imported
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
@@ -143,7 +141,3 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wall-studio {args.command}: error: {exc}", file=sys.stderr)
             return 2
         raise
-
-
-if __name__ == "__main__":
-    sys.exit(main())

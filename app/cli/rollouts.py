@@ -1,7 +1,8 @@
-"""CLI wiring of ``wall-studio eval``, ``wall-studio ask`` and ``wall-studio serve-policy``.
+"""The rollout commands: ``wall-studio eval``, ``offline-error``, ``ask`` and ``serve-policy``.
 
-``app/cli.py`` calls :func:`add_rollout_parsers` (or the three ``add_*_parser`` functions) on its
-subparsers; every handler imports what it needs lazily.
+:mod:`app.cli.main` calls :func:`add_rollout_parsers` (or the four ``add_*_parser`` functions) on its
+subparsers; every handler imports what it needs lazily (the logic is in :mod:`app.rollouts` and
+:mod:`policy.serving`). The browser's background evaluations run ``python -m app.cli eval ...``.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import json
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from app.eval import EvalConfig, evaluate, format_table, write_report
+    from app.rollouts import EvalConfig, evaluate, format_table, write_report
 
     cfg = EvalConfig(checkpoint=args.checkpoint, tasks=tuple(args.task or ()), episodes=args.episodes,
                      robot=args.robot, seed=args.seed, fps=args.fps, image_size=(args.image_size, args.image_size),
@@ -35,7 +36,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_offline_error(args: argparse.Namespace) -> int:
-    from app.offline_error import format_errors, offline_error
+    from app.rollouts import format_errors, offline_error
 
     report = offline_error(args.checkpoint, args.dataset, args.episodes, args.every)
     print(format_errors(report))
@@ -48,7 +49,7 @@ def cmd_offline_error(args: argparse.Namespace) -> int:
 
 
 def cmd_ask(args: argparse.Namespace) -> int:
-    from app.ask import ask_files
+    from app.rollouts import ask_files
 
     result = ask_files(args.checkpoint, args.image, args.question, args.max_new_tokens, args.out)
     if args.json:
@@ -151,23 +152,3 @@ def add_rollout_parsers(sub) -> None:
     add_offline_error_parser(sub)
     add_ask_parser(sub)
     add_serve_policy_parser(sub)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m app.rollout_cli eval ...``: what the browser's background evaluations run."""
-    import sys
-
-    from app.errors import user_errors
-
-    parser = argparse.ArgumentParser(prog="wall-studio")
-    add_rollout_parsers(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except user_errors() as exc:
-        print(f"wall-studio {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,0 +1,37 @@
+"""The process environment every Wall Studio entry point runs with, set in one place.
+
+Each entry point (the ``wall-studio`` CLI, ``python -m policy.train``, ``python -m policy.train.baseline``,
+the processes the studio spawns, the benchmarks) calls :func:`configure_environment` first, before
+anything imports mujoco, huggingface_hub or tokenizers: they read these variables once, when first
+imported. Values already set in the environment win (``setdefault``), so a user can still choose,
+say, ``MUJOCO_GL=osmesa``. Library modules never set them at import time.
+
+This module imports nothing heavy (``sim``'s package exports load lazily), so importing it does not
+import mujoco.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+
+DEFAULTS = {
+    "MUJOCO_GL": "egl",  # offscreen rendering (EGL works headless); picked when mujoco is first imported
+    "HF_HUB_OFFLINE": "1",  # this studio never downloads at run time: local datasets must not reach for the hub
+    "TOKENIZERS_PARALLELISM": "false",  # no fork warnings from tokenizers' thread pool under DataLoader workers
+}
+# Render workers (one process per core) run single-threaded: more threads each would only fight each other.
+WORKER_DEFAULTS = {"OMP_NUM_THREADS": "1"}
+
+
+def configure_environment(*, render_worker: bool = False) -> None:
+    """Set :data:`DEFAULTS` (and, in a render worker process, :data:`WORKER_DEFAULTS`) where unset. Idempotent."""
+    for key, value in (DEFAULTS | (WORKER_DEFAULTS if render_worker else {})).items():
+        os.environ.setdefault(key, value)
+
+
+def child_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """``base`` (default: this process's environment) with :data:`DEFAULTS` where unset: the environment
+    for a child process, so it has them from its first import on (``python -m policy.train`` imports
+    ``policy`` before its own entry point runs)."""
+    return {**DEFAULTS, **(os.environ if base is None else base)}

@@ -36,6 +36,11 @@ _EXPORTS = {
     "Task": "sim.tasks",
     "get_task": "sim.tasks",
     "task_names": "sim.tasks",
+    "CATEGORIES": "sim.tasks",
+    "SUITES": "sim.tasks",
+    "suite_names": "sim.tasks",
+    "suite_tasks": "sim.tasks",
+    "suite_missing": "sim.tasks",
     "SimView": "sim.view",
 }
 

@@ -19,6 +19,9 @@ DEFAULTS = {
     "MUJOCO_GL": "egl",  # offscreen rendering (EGL works headless); picked when mujoco is first imported
     "HF_HUB_OFFLINE": "1",  # this studio never downloads at run time: local datasets must not reach for the hub
     "TOKENIZERS_PARALLELISM": "false",  # no fork warnings from tokenizers' thread pool under DataLoader workers
+    # lerobot's per-episode parquet writes and dataset loads run ``datasets.map``: its "Map" bars would add
+    # several lines per episode to `demos` and the studio log, which promise one line per episode.
+    "HF_DATASETS_DISABLE_PROGRESS_BARS": "1",
 }
 # Render workers (one process per core) run single-threaded: more threads each would only fight each other.
 WORKER_DEFAULTS = {"OMP_NUM_THREADS": "1"}

@@ -18,13 +18,27 @@ from pathlib import Path
 def cmd_tasks(args: argparse.Namespace) -> int:
     import sim
 
+    from app.cli.suites import describe_suites, tasks_of
+
+    if args.suites:
+        suites = describe_suites()
+        if args.json:
+            print(json.dumps(suites, indent=2))
+            return 0
+        for s in suites:
+            have = len(s["tasks"])
+            print(f"{s['suite']:<14} {have} of {have + len(s['missing'])} report tasks here: {', '.join(s['tasks'])}")
+            if s["missing"]:
+                print(f"{'':<14} not in this sim: {', '.join(s['missing'])}")
+        return 0
     rows = []
-    for name in sim.task_names():
+    for name in tasks_of(None, args.suite) if args.suite else sim.task_names():
         task = sim.get_task(name)
         rows.append(
             {
                 "name": name,
                 "title": task.title,
+                "category": task.category,
                 "description": task.description,
                 "robots": list(task.robots),
                 "rubric": [{"key": s.key, "points": s.points, "description": s.description} for s in task.steps],
@@ -34,7 +48,7 @@ def cmd_tasks(args: argparse.Namespace) -> int:
         print(json.dumps(rows, indent=2))
         return 0
     for row in rows:
-        print(f"{row['name']:<22} {row['title']}  [{', '.join(row['robots'])}]")
+        print(f"{row['name']:<22} {row['title']}  ({row['category']})  [{', '.join(row['robots'])}]")
         print(f"{'':<22} {row['description']}")
         for step in row["rubric"]:
             print(f"{'':<24}{step['points']:>5g}  {step['description']}")
@@ -42,10 +56,24 @@ def cmd_tasks(args: argparse.Namespace) -> int:
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
+    from app.cli.suites import tasks_of
+    from app.errors import AppError
+
+    tasks = tasks_of([args.task] if args.task else None, args.suite)
+    if not tasks:
+        raise AppError("demos needs --task TASK or --suite SUITE")
+    if len(tasks) > 1 and args.dataset:
+        raise AppError("--dataset names one dataset: with several tasks each gets its own <robot>_<task>")
+    summaries = [_demos_of(task, args) for task in tasks]
+    print(json.dumps(summaries[0] if len(summaries) == 1 else summaries, indent=2))
+    return 0
+
+
+def _demos_of(task: str, args: argparse.Namespace) -> dict:
     from collection import record_demos
 
-    summary = record_demos(
-        task=args.task,
+    return record_demos(
+        task=task,
         robot=args.robot,
         episodes=args.episodes,
         root=Path(args.root),
@@ -57,8 +85,6 @@ def cmd_demos(args: argparse.Namespace) -> int:
         vcodec=args.vcodec,
         workers=args.workers,
     )
-    print(json.dumps(summary, indent=2))
-    return 0
 
 
 def cmd_model_info(args: argparse.Namespace) -> int:
@@ -85,12 +111,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wall-studio", description="Wall Studio: teleoperate, record, train, roll out.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("tasks", help="list tasks, their robots and rubric steps")
+    p = sub.add_parser("tasks", help="list tasks, their category, robots and rubric steps")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--suite", action="append", default=None, help="only this named suite's tasks (repeatable)")
+    p.add_argument("--suites", action="store_true", help="list the named suites (zero-shot, finetune-19, ...)")
     p.set_defaults(func=cmd_tasks)
 
     p = sub.add_parser("demos", help="record scripted-expert demonstrations to a LeRobot dataset")
-    p.add_argument("--task", required=True)
+    p.add_argument("--task", default=None)
+    p.add_argument("--suite", action="append", default=None,
+                   help="record every task of a named suite (repeatable), one dataset <robot>_<task> each")
     p.add_argument("--robot", default="aloha")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--root", required=True, help="data folder holding the datasets")

@@ -14,7 +14,9 @@ import json
 def cmd_eval(args: argparse.Namespace) -> int:
     from app.rollouts import EvalConfig, evaluate, format_table, write_report
 
-    cfg = EvalConfig(checkpoint=args.checkpoint, tasks=tuple(args.task or ()), episodes=args.episodes,
+    from app.cli.suites import tasks_of
+
+    cfg = EvalConfig(checkpoint=args.checkpoint, tasks=tasks_of(args.task, args.suite), episodes=args.episodes,
                      robot=args.robot, seed=args.seed, fps=args.fps, image_size=(args.image_size, args.image_size),
                      max_steps=args.max_steps, workers=args.workers, smooth=not args.raw,
                      latency_s=args.latency, source=args.source, oracle=args.oracle, dataset=args.dataset,
@@ -95,6 +97,9 @@ def add_eval_parser(sub) -> argparse.ArgumentParser:
                         "through the same chunk execution path and are compared with their reference")
     p.add_argument("--dataset", default=None, help="the dataset the replay oracle replays (its first --episodes)")
     p.add_argument("--task", action="append", default=None, help="task to evaluate (repeatable)")
+    p.add_argument("--suite", action="append", default=None, metavar="SUITE",
+                   help="a named suite of the report's tasks (repeatable; see `wall-studio tasks --suites`): "
+                        "its tasks that this sim has, besides any --task")
     p.add_argument("--episodes", type=int, default=10, help="seeded episodes per task")
     p.add_argument("--robot", default="aloha")
     p.add_argument("--seed", type=int, default=0, help="episode i uses layout seed SEED + i")

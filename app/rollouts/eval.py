@@ -237,7 +237,20 @@ def summarise(results: list[dict], config: EvalConfig) -> dict[str, Any]:
     refs = [t["reference_progress"] for t in tasks.values() if "reference_progress" in t]
     if refs:
         report["average"]["reference_progress"] = _mean(refs)
+    report["categories"] = _by_category(tasks)
     return report
+
+
+def _by_category(tasks: dict[str, dict]) -> dict[str, dict]:
+    """Mean task progress per report category (semantic, rigid, ...), as the report's figure averages them."""
+    import sim
+
+    groups: dict[str, list[str]] = {}
+    for name in tasks:
+        groups.setdefault(sim.get_task(name).category, []).append(name)
+    order = [c for c in sim.CATEGORIES if c in groups]
+    return {c: {"tasks": groups[c], "progress": _mean([tasks[n]["progress"] for n in groups[c]]),
+                "success_rate": _mean([tasks[n]["success_rate"] for n in groups[c]])} for c in order}
 
 
 def format_table(report: dict[str, Any]) -> str:
@@ -265,7 +278,13 @@ def format_table(report: dict[str, Any]) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
     line = lambda r: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))  # noqa: E731
     sep = "-" * len(line(rows[0]))
-    return "\n".join([line(rows[0]), sep, *map(line, rows[1:-1]), sep, line(rows[-1])])
+    table = [line(rows[0]), sep, *map(line, rows[1:-1]), sep, line(rows[-1])]
+    categories = report.get("categories") or {}
+    if len(categories) > 1:  # one category is the average already
+        table += ["", "By category: " + "  ".join(
+            f"{c} {v['progress']:.1f} ({len(v['tasks'])} task{'s' if len(v['tasks']) > 1 else ''})"
+            for c, v in categories.items())]
+    return "\n".join(table)
 
 
 def write_report(report: dict[str, Any], path: str | Path) -> Path:

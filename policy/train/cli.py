@@ -23,6 +23,12 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     from policy.config import WallOSSConfig
 
     p.add_argument("--dataset", action="append", metavar="DIR", help="LeRobot dataset folder (repeat for several)")
+    p.add_argument("--suite", action="append", metavar="SUITE",
+                   help="multi-task: add DATA_ROOT/<robot>_<task> for every task of a named suite of the report "
+                        "(zero-shot, finetune-19, multitask-10, ...; repeatable); record them with "
+                        "`wall-studio demos --suite SUITE --root DATA_ROOT`")
+    p.add_argument("--data-root", metavar="DATA_ROOT", help="with --suite: the folder holding the datasets")
+    p.add_argument("--robot", help="with --suite: the robot whose datasets to use (default aloha)")
     p.add_argument("--out", required=True, metavar="RUN_DIR", help="run folder: checkpoints/, metrics.jsonl, latest")
     p.add_argument("--preset", choices=WallOSSConfig.presets(), help="model preset (default wall-oss-0.5)")
     p.add_argument("--steps", type=int, help="optimizer steps in total (default 1000)")
@@ -61,7 +67,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def given_options(args: argparse.Namespace) -> dict[str, Any]:
     """TrainConfig fields the user set explicitly."""
-    skip = {"resume", "no_progress", "func", "command"}
+    skip = {"resume", "no_progress", "func", "command", "suite", "data_root", "robot"}
     out: dict[str, Any] = {}
     for key, value in vars(args).items():
         if key in skip or value is None:
@@ -71,8 +77,33 @@ def given_options(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def suite_datasets(suites: list[str], data_root: str | None, robot: str | None) -> tuple[str, ...]:
+    """The recorded dataset folders of every task in ``suites`` (``DATA_ROOT/<robot>_<task>``)."""
+    from pathlib import Path
+
+    import sim
+    from sim.errors import SimError
+
+    if not data_root:
+        raise PolicyError("--suite needs --data-root DIR: the folder holding the suite's datasets")
+    robot = robot or "aloha"
+    try:
+        tasks = list(dict.fromkeys(t for s in suites for t in sim.suite_tasks(s)))
+    except SimError as exc:
+        raise PolicyError(str(exc)) from None
+    folders = [Path(data_root) / f"{robot}_{t}" for t in tasks]
+    missing = [f.name for f in folders if not (f / "meta" / "info.json").is_file()]
+    if missing:
+        raise PolicyError(f"--suite {' '.join(suites)}: no recorded dataset for {', '.join(missing)} under "
+                          f"{data_root}; record them with `wall-studio demos --suite {suites[0]} --root {data_root}"
+                          f" --robot {robot}`")
+    return tuple(str(f) for f in folders)
+
+
 def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, dict[str, Any]]:
     given = given_options(args)
+    if getattr(args, "suite", None):
+        given["datasets"] = tuple(given.get("datasets", ())) + suite_datasets(args.suite, args.data_root, args.robot)
     if args.resume and "datasets" not in given:
         # Resume needs only --out: the saved config supplies the rest.
         from policy.train import resume_state

@@ -19,8 +19,14 @@ SCENE_HZ = 30.0
 
 
 class StudioServer:
-    def __init__(self, studio: Studio, host: str = "127.0.0.1", port: int = 8080, scene_hz: float = SCENE_HZ,
-                 shadows: bool = True) -> None:
+    def __init__(
+        self,
+        studio: Studio,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        scene_hz: float = SCENE_HZ,
+        shadows: bool = True,
+    ) -> None:
         import viser
 
         self.studio = studio

@@ -79,15 +79,18 @@ class Studio:
         self.clients = ClientRegistry()
         self.lock = OperatorLock()
         self.snapshots: Latest[TickSnapshot] = Latest()
-        self.recording = RecordingController(self.data_dir, vcodec=config.vcodec, write_mcap=config.write_mcap,
-                                             render_workers=config.render_workers)
+        self.recording = RecordingController(
+            self.data_dir, vcodec=config.vcodec, write_mcap=config.write_mcap, render_workers=config.render_workers
+        )
         # Episodes an earlier studio stopped but did not save start saving now, for every dataset.
         if config.threads:
             self.recording.resume_pending_in_background()
         else:
             self.recording.resume_pending()
         self.loop = SimLoop(self._tick, config.fps, on_error=self._thread_error)
-        self.cameras = CameraFeed(self.snapshots, size=config.panel_size, max_hz=config.camera_hz, on_error=self._thread_error)
+        self.cameras = CameraFeed(
+            self.snapshots, size=config.panel_size, max_hz=config.camera_hz, on_error=self._thread_error
+        )
         self._listeners: list[Callable[[str, str], None]] = []
         self.errors: list[str] = []  # background-thread errors, newest last
         self.epoch = 0
@@ -162,8 +165,9 @@ class Studio:
 
         def render_on_control_thread(*args, **kwargs):
             if not loop.on_loop_thread():
-                raise AppError("the live scene renders only on the control thread; "
-                               "use Studio.render_cameras() for images of it")
+                raise AppError(
+                    "the live scene renders only on the control thread; use Studio.render_cameras() for images of it"
+                )
             return render(*args, **kwargs)
 
         env.render = render_on_control_thread
@@ -252,8 +256,9 @@ class Studio:
             )
         )
 
-    def render_cameras(self, cameras: tuple[str, ...] | None = None, size: tuple[int, int] | None = None
-                       ) -> dict[str, np.ndarray]:
+    def render_cameras(
+        self, cameras: tuple[str, ...] | None = None, size: tuple[int, int] | None = None
+    ) -> dict[str, np.ndarray]:
         """Images of the live scene as it is now (camera -> (H, W, 3) uint8, default: the recorded size).
 
         Rendered by the camera feed's twin on the feed's thread, never by the live env, so no panel's
@@ -263,7 +268,9 @@ class Studio:
         cams = robot_cams if cameras is None else tuple(cameras)
         unknown = [c for c in cams if c not in robot_cams]
         if unknown:
-            raise AppError(f"robot {self.spec.robot!r} has no camera {', '.join(unknown)}; cameras: {', '.join(robot_cams)}")
+            raise AppError(
+                f"robot {self.spec.robot!r} has no camera {', '.join(unknown)}; cameras: {', '.join(robot_cams)}"
+            )
         return self.cameras.render_now(cams, tuple(size or self.config.image_size))
 
     def step(self, n: int = 1) -> TickSnapshot:
@@ -303,7 +310,9 @@ class Studio:
 
     # -- scene configuration ----------------------------------------------------------------------------
 
-    def configure(self, client_id: int, robot: str | None = None, task: str | None = None, seed: int | None = None) -> EnvSpec:
+    def configure(
+        self, client_id: int, robot: str | None = None, task: str | None = None, seed: int | None = None
+    ) -> EnvSpec:
         """Switch robot / task / seed (rebuilds the scene). Not while recording."""
         self.lock.require(client_id)
         if self.recording.active is not None:
@@ -313,7 +322,9 @@ class Studio:
             raise AppError(f"unknown robot {robot!r}; valid robots: {', '.join(robot_names())}")
         task = task or (self.spec.task if robot in _task_robots(self.spec.task) else self._first_task(robot))
         if task not in tasks_for(robot):
-            raise AppError(f"task {task!r} does not support robot {robot!r}; tasks for {robot}: {', '.join(tasks_for(robot))}")
+            raise AppError(
+                f"task {task!r} does not support robot {robot!r}; tasks for {robot}: {', '.join(tasks_for(robot))}"
+            )
         seed = self.spec.seed if seed is None else _check_seed(seed)
 
         def rebuild() -> None:
@@ -427,8 +438,10 @@ class Studio:
             self.recording.start(meta, self.schema())
 
         self.loop.call(begin)
-        self._emit("info", f"recording episode into {name!r}: the scene was reset to seed {self.spec.seed}'s start "
-                           "layout (arms home)")
+        self._emit(
+            "info",
+            f"recording episode into {name!r}: the scene was reset to seed {self.spec.seed}'s start layout (arms home)",
+        )
         return name
 
     def stop_recording(self, client_id: int, next_seed: bool = True) -> SaveRecord:
@@ -450,8 +463,9 @@ class Studio:
             try:
                 self.loop.call(lambda: self._reset_env(self.spec.seed + 1))
             except Exception as exc:  # noqa: BLE001 - the episode is safe; say what did not happen
-                raise AppError(f"the episode is being saved, but the next scene could not be laid out: "
-                               f"{type(exc).__name__}: {exc}") from exc
+                raise AppError(
+                    f"the episode is being saved, but the next scene could not be laid out: {type(exc).__name__}: {exc}"
+                ) from exc
         return record
 
     def _save_done(self, future, client_id: int | None = None) -> None:

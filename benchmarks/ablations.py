@@ -37,11 +37,40 @@ VARIANTS = {  # name -> (strategy, loss)
 def _learn_loop(args, variant: str, seed: int, run_root: Path) -> dict:
     strategy, loss = VARIANTS[variant]
     out = run_root / "result.json"
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "learn_loop.py"), "--task", args.task, "--robot", args.robot,
-           "--episodes", str(args.episodes), "--preset", args.preset, "--steps", str(args.steps),
-           "--minutes", "1", "--eval-every", "1", "--eval-episodes", str(args.eval_episodes),
-           "--latency", str(args.latency), "--horizon", str(args.horizon), "--strategy", strategy,
-           "--loss", loss, "--seed", str(seed), "--root", str(run_root), "--json", str(out)]
+    cmd = [
+        sys.executable,
+        str(ROOT / "benchmarks" / "learn_loop.py"),
+        "--task",
+        args.task,
+        "--robot",
+        args.robot,
+        "--episodes",
+        str(args.episodes),
+        "--preset",
+        args.preset,
+        "--steps",
+        str(args.steps),
+        "--minutes",
+        "1",
+        "--eval-every",
+        "1",
+        "--eval-episodes",
+        str(args.eval_episodes),
+        "--latency",
+        str(args.latency),
+        "--horizon",
+        str(args.horizon),
+        "--strategy",
+        strategy,
+        "--loss",
+        loss,
+        "--seed",
+        str(seed),
+        "--root",
+        str(run_root),
+        "--json",
+        str(out),
+    ]
     log = (run_root / "learn_loop.log").open("w")
     proc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     log.close()
@@ -49,8 +78,14 @@ def _learn_loop(args, variant: str, seed: int, run_root: Path) -> dict:
         tail = (run_root / "learn_loop.log").read_text(errors="replace").splitlines()[-10:]
         raise SystemExit(f"{variant} seed {seed} failed (exit {proc.returncode}):\n" + "\n".join(tail))
     final = json.loads(out.read_text())["results"]["wall"]["curve"][-1]
-    return {"variant": variant, "seed": seed, "progress": final["progress"], "success": final["success"],
-            "step": final["step"], "train_minutes": final["minutes"]}
+    return {
+        "variant": variant,
+        "seed": seed,
+        "progress": final["progress"],
+        "success": final["success"],
+        "step": final["step"],
+        "train_minutes": final["minutes"],
+    }
 
 
 def _record_demos(args, data: Path) -> None:
@@ -60,8 +95,9 @@ def _record_demos(args, data: Path) -> None:
     from collection import record_demos
 
     print(f"recording {args.episodes} demos of {args.task} ...", flush=True)
-    record_demos(args.task, args.robot, args.episodes, data, seed=1000, image_size=(64, 64), progress=True,
-                 vcodec="h264")
+    record_demos(
+        args.task, args.robot, args.episodes, data, seed=1000, image_size=(64, 64), progress=True, vcodec="h264"
+    )
 
 
 def summarize(rows: list[dict]) -> str:
@@ -73,7 +109,9 @@ def summarize(rows: list[dict]) -> str:
         p = [r["progress"] for r in got]
         std = statistics.stdev(p) if len(p) > 1 else 0.0
         per = "  ".join(f"s{r['seed']}:{r['progress']:.1f}" for r in got)
-        lines.append(f"{variant:14s} {len(p):5d} {statistics.mean(p):6.1f} {std:5.1f} {min(p):5.1f} {max(p):5.1f}  {per}")
+        lines.append(
+            f"{variant:14s} {len(p):5d} {statistics.mean(p):6.1f} {std:5.1f} {min(p):5.1f} {max(p):5.1f}  {per}"
+        )
     return "\n".join(lines)
 
 
@@ -108,16 +146,21 @@ def main() -> None:
         if not link.exists():
             link.symlink_to(data.resolve(), target_is_directory=True)
         row = _learn_loop(args, variant, seed, run_root)
-        print(f"{variant:14s} seed {seed}: held-out progress {row['progress']:5.1f}%  "
-              f"({row['train_minutes']:.1f} train min)", flush=True)
+        print(
+            f"{variant:14s} seed {seed}: held-out progress {row['progress']:5.1f}%  "
+            f"({row['train_minutes']:.1f} train min)",
+            flush=True,
+        )
         return row
 
     with ThreadPoolExecutor(max_workers=args.parallel) as pool:
         for future in as_completed([pool.submit(one, job) for job in todo]):
             rows.append(future.result())
             store.write_text(json.dumps({"args": vars(args), "runs": rows}, indent=1))
-    print(f"\n{args.task}, {args.episodes} demos, {args.steps} steps, {args.eval_episodes} held-out layouts, "
-          f"latency {args.latency} s, horizon {args.horizon}")
+    print(
+        f"\n{args.task}, {args.episodes} demos, {args.steps} steps, {args.eval_episodes} held-out layouts, "
+        f"latency {args.latency} s, horizon {args.horizon}"
+    )
     print(summarize(rows))
 
 

@@ -50,8 +50,19 @@ def main() -> None:
         from collection import record_demos
 
         tmp = Path(tempfile.mkdtemp())
-        path = Path(record_demos("block_sorting", "aloha", 2, tmp, fps=10, image_size=(64, 64), progress=False,
-                                 max_frames=40, vcodec="h264")["dataset"])
+        path = Path(
+            record_demos(
+                "block_sorting",
+                "aloha",
+                2,
+                tmp,
+                fps=10,
+                image_size=(64, 64),
+                progress=False,
+                max_frames=40,
+                vcodec="h264",
+            )["dataset"]
+        )
     config = WallOSSConfig.preset(args.preset)
     t0 = time.perf_counter()
     src = LeRobotSource(path, wall_studio_mapping(path.name))
@@ -70,8 +81,10 @@ def main() -> None:
     print(json.dumps(ts.summary()["stationary"]), json.dumps(ts.summary()["groups"]))
     print(f"dataset {path}  frames {src.dataset.meta.total_frames}  preset {args.preset}")
     print(f"index (open + stats + filter + plan): {index_s:.2f} s")
-    print(f"action sample: {action_ms:.1f} ms median   bridge sample: {bridge_ms:.1f} ms median   "
-          f"collate(8): {collate_ms:.1f} ms median")
+    print(
+        f"action sample: {action_ms:.1f} ms median   bridge sample: {bridge_ms:.1f} ms median   "
+        f"collate(8): {collate_ms:.1f} ms median"
+    )
 
 
 if __name__ == "__main__":

@@ -55,8 +55,9 @@ def run_expert(task: str, robot: str, seeds: range, fps: int) -> ExpertScore:
     return ExpertScore(task, robot, tuple(progress), tuple(success), tuple(ticks), tuple(wall))
 
 
-def benchmark(tasks: list[str] | tuple[str, ...], seeds: int = 10, fps: int = 30,
-              robots: tuple[str, ...] | None = None) -> list[ExpertScore]:
+def benchmark(
+    tasks: list[str] | tuple[str, ...], seeds: int = 10, fps: int = 30, robots: tuple[str, ...] | None = None
+) -> list[ExpertScore]:
     """Run each task's expert on seeds ``0..seeds-1`` for each robot it supports; print and return the scores."""
     scores = []
     for task in tasks:

@@ -43,8 +43,11 @@ def stats() -> dict[str, NormStats]:
 
 
 def observation(size: int, views: int, rng: np.random.Generator) -> dict:
-    return {"images": {f"cam{i}": rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for i in range(views)},
-            "state": rng.uniform(-1, 1, STATE_DIM).astype(np.float32), "instruction": "sort the blocks by color"}
+    return {
+        "images": {f"cam{i}": rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for i in range(views)},
+        "state": rng.uniform(-1, 1, STATE_DIM).astype(np.float32),
+        "instruction": "sort the blocks by color",
+    }
 
 
 def time_policy(policy: Policy, obs: dict, iters: int, warmup: int) -> tuple[float, float]:
@@ -62,7 +65,9 @@ def time_policy(policy: Policy, obs: dict, iters: int, warmup: int) -> tuple[flo
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default=None, help="default: debug, plus wall-oss-0.5 when a GPU exists")
-    ap.add_argument("--sizes", type=int, nargs="+", default=None, help="image sides (default: 224 on CPU; 224 448 on GPU)")
+    ap.add_argument(
+        "--sizes", type=int, nargs="+", default=None, help="image sides (default: 224 on CPU; 224 448 on GPU)"
+    )
     ap.add_argument("--views", type=int, default=3)
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--warmup", type=int, default=3)
@@ -73,20 +78,27 @@ def main() -> None:
     presets = [args.preset] if args.preset else (["debug", "wall-oss-0.5"] if cuda else ["debug"])
     sizes = args.sizes or ([224, 448] if cuda else [224])
     device = "cuda" if cuda else "cpu"
-    print(f"device {torch.cuda.get_device_name() if cuda else 'cpu'}; torch {torch.__version__}; "
-          f"{args.views} views; median of {args.iters}")
+    print(
+        f"device {torch.cuda.get_device_name() if cuda else 'cpu'}; torch {torch.__version__}; "
+        f"{args.views} views; median of {args.iters}"
+    )
     rng = np.random.default_rng(0)
     for preset in presets:
         cfg = WallOSSConfig.preset(preset)
         for size in sizes:
             # The sequence builder resizes to image_longest_side; a 448 run of the full preset needs that side.
-            cfg_s = cfg if preset == "debug" else cfg.replace(
-                sequence=dataclasses.replace(cfg.sequence, image_longest_side=size))
+            cfg_s = (
+                cfg
+                if preset == "debug"
+                else cfg.replace(sequence=dataclasses.replace(cfg.sequence, image_longest_side=size))
+            )
             dtype = torch.bfloat16 if cuda else torch.float32
             model = WallOSS.build(cfg_s, device=device, dtype=dtype).eval()
             obs = observation(size, args.views, rng)
-            paths = {"eager-uncached": InferenceConfig(use_cache=False, cuda_graph="off", fused="off"),
-                     "eager": InferenceConfig(cuda_graph="off", fused="off")}
+            paths = {
+                "eager-uncached": InferenceConfig(use_cache=False, cuda_graph="off", fused="off"),
+                "eager": InferenceConfig(cuda_graph="off", fused="off"),
+            }
             if cuda:
                 paths["optimized"] = InferenceConfig(cuda_graph="on", fused="on")
             results = {}
@@ -99,8 +111,10 @@ def main() -> None:
                     unfuse_model(model)
             base = results["eager"][0]
             for name, (total, model_s) in results.items():
-                print(f"{preset:<13} {size:>4}px  {name:<15} chunk {1e3 * total:8.1f} ms  ({1 / total:6.1f} Hz)  "
-                      f"model {1e3 * model_s:8.1f} ms   vs eager {base / total:5.2f}x")
+                print(
+                    f"{preset:<13} {size:>4}px  {name:<15} chunk {1e3 * total:8.1f} ms  ({1 / total:6.1f} Hz)  "
+                    f"model {1e3 * model_s:8.1f} ms   vs eager {base / total:5.2f}x"
+                )
             del model
             if cuda:
                 torch.cuda.empty_cache()

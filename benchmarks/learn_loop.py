@@ -41,27 +41,75 @@ def _demos(args, data: Path) -> tuple[str, float | None]:
         print(f"demos: reusing {path} (recorded earlier; its time is not part of this run)", flush=True)
         return str(path), None
     t0 = time.perf_counter()
-    out = record_demos(args.task, args.robot, args.episodes, data, seed=DEMO_SEED,
-                       image_size=(args.image_size, args.image_size), max_frames=args.max_frames, progress=False,
-                       vcodec="h264", workers=args.workers)
+    out = record_demos(
+        args.task,
+        args.robot,
+        args.episodes,
+        data,
+        seed=DEMO_SEED,
+        image_size=(args.image_size, args.image_size),
+        max_frames=args.max_frames,
+        progress=False,
+        vcodec="h264",
+        workers=args.workers,
+    )
     seconds = time.perf_counter() - t0
-    print(f"demos: {args.episodes} episodes, {out['frames']} frames, expert progress {out['mean_progress']:.1f}% "
-          f"({seconds:.0f} s)", flush=True)
+    print(
+        f"demos: {args.episodes} episodes, {out['frames']} frames, expert progress {out['mean_progress']:.1f}% "
+        f"({seconds:.0f} s)",
+        flush=True,
+    )
     return out["dataset"], seconds
 
 
 def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
     if policy == "act":
-        cmd = [sys.executable, "-m", "policy.train.baseline", "--dataset", dataset, "--out", str(run),
-               "--minutes", str(args.minutes), "--save-every-minutes", str(args.eval_every),
-               "--batch-size", str(args.act_batch_size), "--seed", str(args.seed)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "policy.train.baseline",
+            "--dataset",
+            dataset,
+            "--out",
+            str(run),
+            "--minutes",
+            str(args.minutes),
+            "--save-every-minutes",
+            str(args.eval_every),
+            "--batch-size",
+            str(args.act_batch_size),
+            "--seed",
+            str(args.seed),
+        ]
         return cmd + (["--steps", str(args.steps)] if args.steps else [])
     steps = args.steps or _calibrated_steps(args, dataset, run)
     save_every = max(1, round(steps * args.eval_every / args.minutes))
-    cmd = [sys.executable, "-m", "policy.train", "--dataset", dataset, "--out", str(run), "--preset", args.preset,
-           "--steps", str(steps), "--save-every", str(save_every), "--batch-size", str(args.batch_size),
-           "--seed", str(args.seed), "--loss", args.loss, "--grad-share-every", "0", "--no-progress",
-           "--tokenizer-steps", str(args.tokenizer_steps)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "policy.train",
+        "--dataset",
+        dataset,
+        "--out",
+        str(run),
+        "--preset",
+        args.preset,
+        "--steps",
+        str(steps),
+        "--save-every",
+        str(save_every),
+        "--batch-size",
+        str(args.batch_size),
+        "--seed",
+        str(args.seed),
+        "--loss",
+        args.loss,
+        "--grad-share-every",
+        "0",
+        "--no-progress",
+        "--tokenizer-steps",
+        str(args.tokenizer_steps),
+    ]
     if args.lr:
         cmd += ["--lr", str(args.lr)]
     if args.strategy == "flow-only":
@@ -74,9 +122,28 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
 def _calibrated_steps(args, dataset: str, run: Path) -> int:
     """Steps that fit the budget: time 30 steps of the same run on this machine, now."""
     probe = run.parent / f".{run.name}_probe"
-    cmd = [sys.executable, "-m", "policy.train", "--dataset", dataset, "--out", str(probe), "--preset", args.preset,
-           "--steps", "30", "--save-every", "1000", "--batch-size", str(args.batch_size), "--grad-share-every", "0",
-           "--no-progress", "--tokenizer-steps", str(args.tokenizer_steps)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "policy.train",
+        "--dataset",
+        dataset,
+        "--out",
+        str(probe),
+        "--preset",
+        args.preset,
+        "--steps",
+        "30",
+        "--save-every",
+        "1000",
+        "--batch-size",
+        str(args.batch_size),
+        "--grad-share-every",
+        "0",
+        "--no-progress",
+        "--tokenizer-steps",
+        str(args.tokenizer_steps),
+    ]
     subprocess.run(cmd, check=True, cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL)
     rows = [json.loads(line) for line in (probe / "metrics.jsonl").read_text().splitlines()]
     step_s = sorted(r["step_s"] for r in rows[5:])[len(rows[5:]) // 2]
@@ -86,16 +153,31 @@ def _calibrated_steps(args, dataset: str, run: Path) -> int:
 
 
 def _env() -> dict[str, str]:
-    return {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-            "HF_HUB_OFFLINE": "1", "TOKENIZERS_PARALLELISM": "false"}
+    return {
+        **os.environ,
+        "OMP_NUM_THREADS": "1",
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+        "HF_HUB_OFFLINE": "1",
+        "TOKENIZERS_PARALLELISM": "false",
+    }
 
 
 def _evaluate(checkpoint: Path, args) -> dict:
     from app.rollouts import EvalConfig, evaluate
 
-    return evaluate(EvalConfig(checkpoint=str(checkpoint), tasks=(args.task,), episodes=args.eval_episodes,
-                               robot=args.robot, seed=HELD_OUT_SEED, max_steps=args.eval_steps, workers=0,
-                               latency_s=args.latency, horizon=args.horizon))
+    return evaluate(
+        EvalConfig(
+            checkpoint=str(checkpoint),
+            tasks=(args.task,),
+            episodes=args.eval_episodes,
+            robot=args.robot,
+            seed=HELD_OUT_SEED,
+            max_steps=args.eval_steps,
+            workers=0,
+            latency_s=args.latency,
+            horizon=args.horizon,
+        )
+    )
 
 
 def _step_of(path: Path) -> int:
@@ -123,14 +205,22 @@ def run_loop(args, dataset: str, root: Path) -> dict[str, dict]:
                 seen[p].add(ck.name)
                 minutes = (ck.stat().st_mtime - started[p]) / 60
                 report = _evaluate(ck, args)
-                point = {"minutes": round(minutes, 2), "step": _step_of(ck),
-                         "progress": report["average"]["progress"], "success": report["average"]["success_rate"],
-                         "chunks": report["chunks"], "latency_s": report["latency_s_median"]}
+                point = {
+                    "minutes": round(minutes, 2),
+                    "step": _step_of(ck),
+                    "progress": report["average"]["progress"],
+                    "success": report["average"]["success_rate"],
+                    "chunks": report["chunks"],
+                    "latency_s": report["latency_s_median"],
+                }
                 curves[p].append(point)
-                print(f"  {p} step {point['step']:6d} after {minutes:5.1f} min: held-out progress "
-                      f"{point['progress']:5.1f}%  success {100 * point['success']:.0f}%  chunks "
-                      f"{point['chunks']['executed']}/{point['chunks']['clipped']}/{point['chunks']['rejected']} "
-                      f"(exec/clip/rej)", flush=True)
+                print(
+                    f"  {p} step {point['step']:6d} after {minutes:5.1f} min: held-out progress "
+                    f"{point['progress']:5.1f}%  success {100 * point['success']:.0f}%  chunks "
+                    f"{point['chunks']['executed']}/{point['chunks']['clipped']}/{point['chunks']['rejected']} "
+                    f"(exec/clip/rej)",
+                    flush=True,
+                )
         if not running and all(len(seen[p]) == len(list((runs[p] / "checkpoints").glob("step_*"))) for p in runs):
             break
         time.sleep(5)
@@ -139,8 +229,10 @@ def run_loop(args, dataset: str, root: Path) -> dict[str, dict]:
         if proc.returncode != 0:
             tail = (root / f"train_{p}.log").read_text(errors="replace").splitlines()[-15:]
             raise SystemExit(f"training {p} failed (exit {proc.returncode}):\n" + "\n".join(tail))
-    return {p: {"run": str(runs[p]), "curve": curves[p], "train_minutes": curves[p][-1]["minutes"] if curves[p] else 0.0}
-            for p in runs}
+    return {
+        p: {"run": str(runs[p]), "curve": curves[p], "train_minutes": curves[p][-1]["minutes"] if curves[p] else 0.0}
+        for p in runs
+    }
 
 
 def draw_curves(results: dict[str, dict], path: Path, title: str) -> Path:
@@ -222,16 +314,24 @@ def main() -> None:
     for p, r in results.items():
         last = r["curve"][-1]
         curve = "  ".join(f"{c['minutes']:.0f}m:{c['progress']:.0f}" for c in r["curve"])
-        print(f"{p:8s} {r['train_minutes']:9.1f} {last['step']:7d} {last['progress']:17.1f}% "
-              f"{100 * last['success']:7.0f}%  {curve}")
-    print(f"total {total / 60:.1f} min on this machine (demos {'reused' if demo_s is None else f'{demo_s / 60:.1f} min'},"
-          f" {args.eval_episodes} held-out layouts, task {args.task}, {args.episodes} demos)")
-    png = draw_curves(results, Path(args.png or (root / "learning_curve.png" if args.root else "learning_curve.png")),
-                      f"{args.task}, {args.episodes} demos")
+        print(
+            f"{p:8s} {r['train_minutes']:9.1f} {last['step']:7d} {last['progress']:17.1f}% "
+            f"{100 * last['success']:7.0f}%  {curve}"
+        )
+    print(
+        f"total {total / 60:.1f} min on this machine (demos {'reused' if demo_s is None else f'{demo_s / 60:.1f} min'},"
+        f" {args.eval_episodes} held-out layouts, task {args.task}, {args.episodes} demos)"
+    )
+    png = draw_curves(
+        results,
+        Path(args.png or (root / "learning_curve.png" if args.root else "learning_curve.png")),
+        f"{args.task}, {args.episodes} demos",
+    )
     print(f"learning curve: {png}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"args": vars(args), "results": results, "total_s": total,
-                                               "demo_s": demo_s}, indent=1))
+        Path(args.json).write_text(
+            json.dumps({"args": vars(args), "results": results, "total_s": total, "demo_s": demo_s}, indent=1)
+        )
     if tmp is not None and not args.root:
         tmp.cleanup()
 

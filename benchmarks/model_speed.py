@@ -49,7 +49,9 @@ def make_batch(builder: SequenceBuilder, batch_size: int, cameras: int, image_si
         images = {f"cam{i}": rng.integers(0, 256, (image_size, image_size, 3), dtype=np.uint8) for i in range(cameras)}
         samples.append(
             builder.action_sample(
-                images, "pick up the red cube and place it in the bowl", state=rng.uniform(-1, 1, 14),
+                images,
+                "pick up the red cube and place it in the bowl",
+                state=rng.uniform(-1, 1, 14),
                 actions=rng.uniform(-1, 1, (cfg.action.horizon, cfg.action.action_dim)),
                 action_codes=rng.integers(0, cfg.action_vocab_size, cfg.num_action_tokens),
             )
@@ -57,7 +59,9 @@ def make_batch(builder: SequenceBuilder, batch_size: int, cameras: int, image_si
     return builder.collate(samples)
 
 
-def run(preset: str, device: torch.device, batch_size: int, cameras: int, image_size: int, iters: int, steps: int) -> None:
+def run(
+    preset: str, device: torch.device, batch_size: int, cameras: int, image_size: int, iters: int, steps: int
+) -> None:
     config = WallOSSConfig.preset(preset)
     dtype = torch.bfloat16 if device.type == "cuda" else torch.float32
     torch.manual_seed(0)
@@ -79,8 +83,10 @@ def run(preset: str, device: torch.device, batch_size: int, cameras: int, image_
     t_cached = _median_seconds(lambda: model.sample_actions(infer, num_steps=steps, use_cache=True), device, iters)
     t_uncached = _median_seconds(lambda: model.sample_actions(infer, num_steps=steps, use_cache=False), device, iters)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU ({torch.get_num_threads()} threads)"
-    print(f"preset={preset} device={name} dtype={str(dtype).removeprefix('torch.')} batch={batch_size} "
-          f"cameras={cameras}x{image_size}px tokens/sample={tokens} horizon={config.action.horizon}")
+    print(
+        f"preset={preset} device={name} dtype={str(dtype).removeprefix('torch.')} batch={batch_size} "
+        f"cameras={cameras}x{image_size}px tokens/sample={tokens} horizon={config.action.horizon}"
+    )
     print(f"  train fwd+bwd: {t_train * 1e3:8.1f} ms/step  = {batch_size / t_train:7.2f} samples/s")
     print(f"  sample {steps} steps, KV cache   : {t_cached * 1e3:8.1f} ms/batch")
     print(f"  sample {steps} steps, no cache   : {t_uncached * 1e3:8.1f} ms/batch  (x{t_uncached / t_cached:.2f})")

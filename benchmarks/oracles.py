@@ -55,28 +55,49 @@ def main() -> None:
     t0 = time.perf_counter()
     for task, robot in combos:
         for smooth, lat in _conditions(args):
-            cfg = EvalConfig(checkpoint=None, tasks=(task,) if task else (), episodes=args.seeds, robot=robot or "aloha",
-                             seed=args.seed, image_size=(args.image_size, args.image_size), workers=args.workers,
-                             smooth=smooth, latency_s=lat, oracle="replay" if args.replay else "expert",
-                             dataset=args.replay)
+            cfg = EvalConfig(
+                checkpoint=None,
+                tasks=(task,) if task else (),
+                episodes=args.seeds,
+                robot=robot or "aloha",
+                seed=args.seed,
+                image_size=(args.image_size, args.image_size),
+                workers=args.workers,
+                smooth=smooth,
+                latency_s=lat,
+                oracle="replay" if args.replay else "expert",
+                dataset=args.replay,
+            )
             rep = evaluate(cfg)
             reports.append(rep)
             for name, t in rep["tasks"].items():
                 ref = t.get("reference_progress") or 0.0
-                row = {"task": name, "robot": robot or t["episodes"][0]["robot"], "smooth": smooth, "latency": lat,
-                       "progress": t["progress"], "reference": ref,
-                       "ratio": t["progress"] / ref if ref else None, **t["chunks"]}
+                row = {
+                    "task": name,
+                    "robot": robot or t["episodes"][0]["robot"],
+                    "smooth": smooth,
+                    "latency": lat,
+                    "progress": t["progress"],
+                    "reference": ref,
+                    "ratio": t["progress"] / ref if ref else None,
+                    **t["chunks"],
+                }
                 rows.append(row)
                 ratio = f"{row['ratio']:.3f}" if row["ratio"] is not None else "  -  "
-                print(f"{name:22s} {row['robot']:13s} {'smooth' if smooth else 'raw   '} latency {lat:.2f}s  "
-                      f"oracle {t['progress']:6.1f}  reference {ref:6.1f}  ratio {ratio}  chunks "
-                      f"{t['chunks']['executed']}/{t['chunks']['clipped']}/{t['chunks']['rejected']} "
-                      f"(exec/clip/rej)", flush=True)
+                print(
+                    f"{name:22s} {row['robot']:13s} {'smooth' if smooth else 'raw   '} latency {lat:.2f}s  "
+                    f"oracle {t['progress']:6.1f}  reference {ref:6.1f}  ratio {ratio}  chunks "
+                    f"{t['chunks']['executed']}/{t['chunks']['clipped']}/{t['chunks']['rejected']} "
+                    f"(exec/clip/rej)",
+                    flush=True,
+                )
     ratios = [r["ratio"] for r in rows if r["ratio"] is not None]
     print(f"\n{len(rows)} task x robot x condition rows, {args.seeds} seeds each, {time.perf_counter() - t0:.0f} s")
     if ratios:
-        print(f"ratio to reference: min {min(ratios):.3f}  mean {sum(ratios) / len(ratios):.3f}; "
-              f"rows below 0.95: {sum(r < 0.95 for r in ratios)}; rejected chunks: {sum(r['rejected'] for r in rows)}")
+        print(
+            f"ratio to reference: min {min(ratios):.3f}  mean {sum(ratios) / len(ratios):.3f}; "
+            f"rows below 0.95: {sum(r < 0.95 for r in ratios)}; rejected chunks: {sum(r['rejected'] for r in rows)}"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": rows, "reports": reports}, indent=1))
 

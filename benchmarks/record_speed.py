@@ -101,8 +101,10 @@ def bench_stages(task: str, size: int, frames: int, codecs: list[str]) -> dict:
     for f, im in zip(eps, images, strict=True):
         f.images = im
     for codec in codecs:
-        with tempfile.TemporaryDirectory() as tmp, Recorder(Path(tmp) / "ds", schema, vcodec=codec,
-                                                           write_mcap=False) as rec:
+        with (
+            tempfile.TemporaryDirectory() as tmp,
+            Recorder(Path(tmp) / "ds", schema, vcodec=codec, write_mcap=False) as rec,
+        ):
             rec.start_episode(goal)
             for f in eps:
                 rec.add_frame(f)
@@ -126,8 +128,9 @@ def bench_save(task: str, size: int, frames: int, episodes: int, codec: str, wor
                 for f in eps:
                     rec.add_frame(f)
                 scene = Scene("aloha", task, seed, (size, size))
-                saved = rec.save_episode(EpisodeAnnotation(task, "aloha", "scripted", goal, seed=seed),
-                                         render=PooledRenderer(pool, scene))
+                saved = rec.save_episode(
+                    EpisodeAnnotation(task, "aloha", "scripted", goal, seed=seed), render=PooledRenderer(pool, scene)
+                )
                 rates.append(frames / saved.seconds)
     return rates[1:]  # the first pays for lerobot's start-up
 
@@ -137,8 +140,17 @@ def bench_demos(task: str, size: int, frames: int, episodes: int, codec: str, wo
     from collection import record_demos
 
     with tempfile.TemporaryDirectory() as tmp:
-        s = record_demos(task, "aloha", episodes, Path(tmp), image_size=(size, size), progress=False,
-                         max_frames=frames, vcodec=codec, workers=workers)
+        s = record_demos(
+            task,
+            "aloha",
+            episodes,
+            Path(tmp),
+            image_size=(size, size),
+            progress=False,
+            max_frames=frames,
+            vcodec=codec,
+            workers=workers,
+        )
     return {"end_to_end": s["frames_per_second"], "frames": s["frames"]}
 
 
@@ -156,23 +168,31 @@ def main() -> None:
     p.add_argument("--skip-demos", action="store_true")
     a = p.parse_args()
     codecs = a.codecs.split(",")
-    print(f"# {a.episodes} episodes x {a.frames} frames, 3 cameras at {a.size}x{a.size}, "
-          f"{default_workers()} usable CPUs, {a.workers} render workers")
+    print(
+        f"# {a.episodes} episodes x {a.frames} frames, 3 cameras at {a.size}x{a.size}, "
+        f"{default_workers()} usable CPUs, {a.workers} render workers"
+    )
     bare1 = bare_render(a.task, a.size, a.frames)
     bare_n = bare_render_parallel(a.task, a.size, a.frames, a.workers)
-    print(f"bare render: 1 process {bare1:.1f} frames/s | {a.workers} processes {bare_n:.1f} frames/s "
-          f"({bare_n / bare1:.2f}x)")
+    print(
+        f"bare render: 1 process {bare1:.1f} frames/s | {a.workers} processes {bare_n:.1f} frames/s "
+        f"({bare_n / bare1:.2f}x)"
+    )
     st = bench_stages(a.task, a.size, a.frames, codecs)
     print("stages (ms/frame, 3 cameras): " + " | ".join(f"{k} {v:.1f}" for k, v in st.items()))
     save = bench_save(a.task, a.size, a.frames, a.episodes, codecs[0], a.workers, a.nice)
     med = statistics.median(save)
-    print(f"save ({codecs[0]}, {a.workers} render workers, nice {a.nice}): median {med:.1f} frames/s "
-          f"= {med / bare_n:.2f} of the {a.workers}-process bare render ({med / bare1:.2f} of 1 process)")
+    print(
+        f"save ({codecs[0]}, {a.workers} render workers, nice {a.nice}): median {med:.1f} frames/s "
+        f"= {med / bare_n:.2f} of the {a.workers}-process bare render ({med / bare1:.2f} of 1 process)"
+    )
     if not a.skip_demos:
         r = bench_demos(a.task, a.size, a.frames, a.episodes, codecs[0], a.workers)
-        print(f"demos ({codecs[0]}, {a.workers} workers): end to end {r['end_to_end']:.1f} frames/s "
-              f"= {r['end_to_end'] / bare_n:.2f} of the {a.workers}-process bare render "
-              f"({r['frames']} frames incl. start-up)")
+        print(
+            f"demos ({codecs[0]}, {a.workers} workers): end to end {r['end_to_end']:.1f} frames/s "
+            f"= {r['end_to_end'] / bare_n:.2f} of the {a.workers}-process bare render "
+            f"({r['frames']} frames incl. start-up)"
+        )
 
 
 if __name__ == "__main__":

@@ -103,10 +103,14 @@ def main() -> None:
         env = make_env(robot, args.task, fps=args.fps)
         steps = physics_steps_per_s(env)
         ik, tick = control_tick_ms(env)
-        print(f"{robot} / {args.task}: physics {steps:,.0f} steps/s (dt {env.model.opt.timestep * 1e3:.3f} ms, "
-              f"{env.substeps} substeps per {args.fps} fps tick)")
-        print(f"  IK {ik:.2f} ms per control tick; env.step {tick:.2f} ms (= {1e3 / tick:.0f} ticks/s, "
-              f"{1e3 / tick / args.fps:.1f}x real time)")
+        print(
+            f"{robot} / {args.task}: physics {steps:,.0f} steps/s (dt {env.model.opt.timestep * 1e3:.3f} ms, "
+            f"{env.substeps} substeps per {args.fps} fps tick)"
+        )
+        print(
+            f"  IK {ik:.2f} ms per control tick; env.step {tick:.2f} ms (= {1e3 / tick:.0f} ticks/s, "
+            f"{1e3 / tick / args.fps:.1f}x real time)"
+        )
         for cam in env.robot.cameras:
             small, large = render_ms(env, 224, cam), render_ms(env, 448, cam)
             print(f"  render {cam}: {small:.1f} ms @224x224, {large:.1f} ms @448x448")
@@ -115,8 +119,10 @@ def main() -> None:
     from record_speed import bench_demos
 
     r = bench_demos(args.demo_task, 224, args.demo_frames, 3, "libsvtav1")
-    print(f"demo recording ({args.demo_task}, aloha, 3 cameras @224x224): rollout+render {r['rollout']:.1f} "
-          f"frames/s | save {r['save']:.1f} frames/s | end to end {r['end_to_end']:.1f} frames/s")
+    print(
+        f"demo recording ({args.demo_task}, aloha, 3 cameras @224x224): rollout+render {r['rollout']:.1f} "
+        f"frames/s | save {r['save']:.1f} frames/s | end to end {r['end_to_end']:.1f} frames/s"
+    )
 
 
 if __name__ == "__main__":

@@ -78,9 +78,11 @@ def scene_rate(studio: Studio, seconds: float, hz: float = 30.0) -> str:
         time.sleep(max(0.0, 1.0 / hz - (time.perf_counter() - start)))
     server.stop()
     p50, p99, _ = meter.percentiles_ms()
-    return (f"scene mirror: {mirror.geom_count} geoms, {len(mirror.moving_ids)} moving bodies; "
-            f"update {meter.rate():.1f} Hz (target {hz:g}), p50 {p50:.2f} ms p99 {p99:.2f} ms, "
-            f"{moved / max(meter.count, 1):.1f} frames sent per update")
+    return (
+        f"scene mirror: {mirror.geom_count} geoms, {len(mirror.moving_ids)} moving bodies; "
+        f"update {meter.rate():.1f} Hz (target {hz:g}), p50 {p50:.2f} ms p99 {p99:.2f} ms, "
+        f"{moved / max(meter.count, 1):.1f} frames sent per update"
+    )
 
 
 def browser_rate(studio_cfg: StudioConfig, seconds: float) -> str:
@@ -91,8 +93,16 @@ def browser_rate(studio_cfg: StudioConfig, seconds: float) -> str:
     app = start(port=8766, data_dir=studio_cfg.data_dir, config=studio_cfg, shadows=False)
     try:
         with sync_playwright() as p:
-            b = p.chromium.launch(executable_path="/usr/bin/chromium", args=[
-                "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update"])
+            b = p.chromium.launch(
+                executable_path="/usr/bin/chromium",
+                args=[
+                    "--headless",
+                    "--no-sandbox",
+                    "--disable-gpu",
+                    "--disable-background-networking",
+                    "--disable-component-update",
+                ],
+            )
             page = b.new_page(viewport={"width": 1000, "height": 700})
             page.goto(app.url)
             page.wait_for_selector("canvas", timeout=60_000)
@@ -108,9 +118,11 @@ def browser_rate(studio_cfg: StudioConfig, seconds: float) -> str:
             after = sum(v.scene_updates for v in views)
             loop = app.studio.loop.stats()
             b.close()
-        return (f"with a headless chromium connected: scene thread {app.meter.rate():.1f} Hz, "
-                f"{(after - before) / seconds:.1f} scene updates/s to the browser, control loop {loop.rate_hz:.1f} Hz "
-                f"p99 {loop.p99_ms:.1f} ms")
+        return (
+            f"with a headless chromium connected: scene thread {app.meter.rate():.1f} Hz, "
+            f"{(after - before) / seconds:.1f} scene updates/s to the browser, control loop {loop.rate_hz:.1f} Hz "
+            f"p99 {loop.p99_ms:.1f} ms"
+        )
     finally:
         app.close()
 
@@ -125,18 +137,29 @@ def main() -> None:
     args = ap.parse_args()
     data = Path(tempfile.mkdtemp(prefix="wall_bench_"))
     if args.browser_only:
-        print(browser_rate(StudioConfig(data_dir=data / "b", image_size=(64, 64), vcodec="h264", panel_size=96), args.seconds))
+        print(
+            browser_rate(
+                StudioConfig(data_dir=data / "b", image_size=(64, 64), vcodec="h264", panel_size=96), args.seconds
+            )
+        )
         return
-    cfg = StudioConfig(data_dir=data, image_size=(args.image_size, args.image_size), panel_size=args.panel_size,
-                       camera_hz=30.0, vcodec="h264")
+    cfg = StudioConfig(
+        data_dir=data,
+        image_size=(args.image_size, args.image_size),
+        panel_size=args.panel_size,
+        camera_hz=30.0,
+        vcodec="h264",
+    )
     studio = Studio(cfg)
     stop = threading.Event()
     try:
         studio.connect(1)
         studio.take_control(1)
         threading.Thread(target=operator, args=(studio, 1, stop), daemon=True).start()
-        print(f"robot {studio.spec.robot}, task {studio.spec.task}, fps {cfg.fps}, {os.cpu_count()} CPUs, "
-              f"load average {os.getloadavg()[0]:.1f}")
+        print(
+            f"robot {studio.spec.robot}, task {studio.spec.task}, fps {cfg.fps}, {os.cpu_count()} CPUs, "
+            f"load average {os.getloadavg()[0]:.1f}"
+        )
         studio.cameras.enabled = False
         time.sleep(1.0)
         print(fmt("teleop, no camera panels", measure(studio, args.seconds)))
@@ -151,14 +174,20 @@ def main() -> None:
         print(f"stop_recording returned in {1e3 * (time.monotonic() - t):.0f} ms")
         print(fmt("saving in background (+ panels)", measure(studio, min(args.seconds, 3.0))))
         saved = record.future.result()
-        print(f"saved episode {saved.index}: {saved.num_frames} frames at {args.image_size}px in {saved.seconds:.1f} s "
-              f"({saved.num_frames / saved.seconds:.1f} frames/s, rendering 3 cameras from physics state + encoding)")
+        print(
+            f"saved episode {saved.index}: {saved.num_frames} frames at {args.image_size}px in {saved.seconds:.1f} s "
+            f"({saved.num_frames / saved.seconds:.1f} frames/s, rendering 3 cameras from physics state + encoding)"
+        )
         print(scene_rate(studio, min(args.seconds, 3.0)))
     finally:
         stop.set()
         studio.close()
     if args.browser:
-        print(browser_rate(StudioConfig(data_dir=data / "b", image_size=(64, 64), vcodec="h264", panel_size=96), args.seconds))
+        print(
+            browser_rate(
+                StudioConfig(data_dir=data / "b", image_size=(64, 64), vcodec="h264", panel_size=96), args.seconds
+            )
+        )
 
 
 if __name__ == "__main__":

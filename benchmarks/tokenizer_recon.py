@@ -71,14 +71,24 @@ def main() -> None:
 
     config = make_config(args.preset, horizon=args.horizon, state_dim=8, visual_dim=32, next_obs_dim=8)
     t0 = time.perf_counter()
-    rvq, history = train_rvq(train["actions"], train["state"], train["visual"], args.steps,
-                             dof_mask=train["dof_mask"], next_obs=train["next_obs"], config=config,
-                             lr=args.lr, progress=False)
+    rvq, history = train_rvq(
+        train["actions"],
+        train["state"],
+        train["visual"],
+        args.steps,
+        dof_mask=train["dof_mask"],
+        next_obs=train["next_obs"],
+        config=config,
+        lr=args.lr,
+        progress=False,
+    )
     train_s = time.perf_counter() - t0
     last = {k: statistics.mean(h[k] for h in history[-20:]) for k in history[-1]}
-    print(f"RVQ ({args.preset}: {config.num_levels} levels x {config.codebook_size} codes, {config.num_queries} "
-          f"queries) trained {args.steps} steps in {train_s:.1f} s; final losses "
-          + ", ".join(f"{k} {v:.4f}" for k, v in last.items()))
+    print(
+        f"RVQ ({args.preset}: {config.num_levels} levels x {config.codebook_size} codes, {config.num_queries} "
+        f"queries) trained {args.steps} steps in {train_s:.1f} s; final losses "
+        + ", ".join(f"{k} {v:.4f}" for k, v in last.items())
+    )
     by_depth = reconstruction_error_by_depth(rvq, val["actions"], val["dof_mask"], val["state"])
     for d, err in enumerate(by_depth, 1):
         tokens = d * config.num_queries
@@ -90,14 +100,23 @@ def main() -> None:
     fit_s = time.perf_counter() - t0
     tokens = fast.tokens_per_chunk(val["actions"], val["dof_mask"])
     err = reconstruction_error(fast, val["actions"], val["dof_mask"])
-    print(f"FAST (scale {args.fast_scale}, BPE vocab {fast.vocab_size}) fitted in {fit_s:.1f} s: held-out MSE "
-          f"{err:.6f}; tokens per chunk mean {tokens.mean():.1f}, max {tokens.max()} (raw symbols "
-          f"{args.horizon * 26}); {timings(fast, val, False)}")
-    budget = FASTTokenizer.fit(train["actions"], train["dof_mask"], vocab_size=args.fast_vocab,
-                               scale=args.fast_scale, max_tokens=rvq.num_tokens)
+    print(
+        f"FAST (scale {args.fast_scale}, BPE vocab {fast.vocab_size}) fitted in {fit_s:.1f} s: held-out MSE "
+        f"{err:.6f}; tokens per chunk mean {tokens.mean():.1f}, max {tokens.max()} (raw symbols "
+        f"{args.horizon * 26}); {timings(fast, val, False)}"
+    )
+    budget = FASTTokenizer.fit(
+        train["actions"],
+        train["dof_mask"],
+        vocab_size=args.fast_vocab,
+        scale=args.fast_scale,
+        max_tokens=rvq.num_tokens,
+    )
     err_budget = reconstruction_error(budget, val["actions"], val["dof_mask"])
-    print(f"FAST cut to the RVQ's {rvq.num_tokens} tokens: held-out MSE {err_budget:.5f} "
-          f"({err_budget / signal:.1%} of signal)")
+    print(
+        f"FAST cut to the RVQ's {rvq.num_tokens} tokens: held-out MSE {err_budget:.5f} "
+        f"({err_budget / signal:.1%} of signal)"
+    )
 
 
 if __name__ == "__main__":

@@ -32,8 +32,16 @@ import torch  # noqa: E402
 def record_tiny(root: Path) -> Path:
     from collection import record_demos
 
-    record_demos(task="block_sorting", robot="aloha", episodes=1, root=root, image_size=(32, 32), max_frames=24,
-                 progress=False, fps=10)
+    record_demos(
+        task="block_sorting",
+        robot="aloha",
+        episodes=1,
+        root=root,
+        image_size=(32, 32),
+        max_frames=24,
+        progress=False,
+        fps=10,
+    )
     return root / "aloha_block_sorting"
 
 
@@ -41,8 +49,17 @@ def trainer_steps(dataset: Path, out: Path, steps: int, batch_size: int, muon: b
     from policy.train.config import TrainConfig
     from policy.train.trainer import Trainer
 
-    config = TrainConfig(datasets=(str(dataset),), out=str(out), preset="debug", steps=steps + 2, batch_size=batch_size,
-                         tokenizer_steps=20, mm_ratio=0.0, grad_share_every=0, save_every=10_000)
+    config = TrainConfig(
+        datasets=(str(dataset),),
+        out=str(out),
+        preset="debug",
+        steps=steps + 2,
+        batch_size=batch_size,
+        tokenizer_steps=20,
+        mm_ratio=0.0,
+        grad_share_every=0,
+        save_every=10_000,
+    )
     trainer = Trainer(config, progress=False)
     if not muon:  # everything on AdamW: the baseline of the overhead ratio
         from policy.train.optim import OptimConfig, build_optimizer
@@ -86,11 +103,15 @@ def main() -> None:
         for name, muon in (("Muon + AdamW (report)", True), ("AdamW only", False)):
             t = trainer_steps(dataset, tmp / f"run_{muon}", args.steps, args.batch_size, muon)
             rows[name] = t
-        print(f"{'optimizer':24s} {'data':>8s} {'fwd+bwd':>8s} {'optim':>8s} {'step':>8s} {'samples/s':>10s} {'optim/fb':>9s}")
+        print(
+            f"{'optimizer':24s} {'data':>8s} {'fwd+bwd':>8s} {'optim':>8s} {'step':>8s} {'samples/s':>10s} {'optim/fb':>9s}"
+        )
         for name, t in rows.items():
             m = {k: med(v) for k, v in t.items()}
-            print(f"{name:24s} {m['data']:8.1f} {m['fb']:8.1f} {m['optim']:8.1f} {m['step']:8.1f} "
-                  f"{args.batch_size / (m['step'] / 1e3):10.2f} {m['optim'] / m['fb']:9.3f}")
+            print(
+                f"{name:24s} {m['data']:8.1f} {m['fb']:8.1f} {m['optim']:8.1f} {m['step']:8.1f} "
+                f"{args.batch_size / (m['step'] / 1e3):10.2f} {m['optim'] / m['fb']:9.3f}"
+            )
     if args.skip_distributed:
         return
     import optim_overhead as oo  # benchmarks/optim_overhead.py
@@ -98,9 +119,12 @@ def main() -> None:
     stack = argparse.Namespace(dim=256, layers=4, tokens=512, iters=10, warmup=2)
     torch.set_num_threads(1)
     print("\nlinear stack (benchmarks/optim_overhead.py): optim / fwd+bwd, medians")
-    for name, times in (("AdamW (1 proc)", oo.run("adamw", stack)), ("Muon (1 proc)", oo.run("muon", stack)),
-                        ("replicated Muon (2 ranks)", oo.distributed("replicated", stack)),
-                        ("DMuon (2 ranks)", oo.distributed("dmuon", stack))):
+    for name, times in (
+        ("AdamW (1 proc)", oo.run("adamw", stack)),
+        ("Muon (1 proc)", oo.run("muon", stack)),
+        ("replicated Muon (2 ranks)", oo.distributed("replicated", stack)),
+        ("DMuon (2 ranks)", oo.distributed("dmuon", stack)),
+    ):
         fb, opt = statistics.median(times["fb"]), statistics.median(times["optim"])
         print(f"{name:27s} fwd+bwd {fb * 1e3:7.1f} ms  optim {opt * 1e3:7.1f} ms  ratio {opt / fb:6.3f}")
 

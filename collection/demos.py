@@ -21,8 +21,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from collection.annotations import EpisodeAnnotation
-from collection.errors import CollectionError
 from collection.encoding import DEFAULT_CODEC
+from collection.errors import CollectionError
 from collection.from_env import describe_event, observe, rubric_marks, schema_from_env
 from collection.names import safe_child
 from collection.recorder import Recorder
@@ -124,20 +124,24 @@ def record_demos(
                 ann = _annotation(env, task, robot, ep_seed, n)
                 scene = Scene(robot, task, ep_seed, tuple(image_size), fps, tuple(schema.cameras))
                 futures.append(rec.save_episode_async(ann, render=PooledRenderer(pool, scene)))
-                rows.append({
-                    "seed": ep_seed,
-                    "frames": n,
-                    "progress": ann.progress,
-                    "success": ann.success,
-                    "record_seconds": round(time.perf_counter() - t_ep, 3),
-                })
+                rows.append(
+                    {
+                        "seed": ep_seed,
+                        "frames": n,
+                        "progress": ann.progress,
+                        "success": ann.success,
+                        "record_seconds": round(time.perf_counter() - t_ep, 3),
+                    }
+                )
             for row, fut in zip(rows, futures, strict=True):  # the bar moves as episodes are saved
                 saved = fut.result()
                 bar.update(1)
                 bar.set_postfix(progress=f"{row['progress']:.0f}%", frames=row["frames"])
                 if progress:  # one line per episode
-                    bar.write(f"episode {saved.index} (seed {row['seed']}): {saved.num_frames} frames, "
-                              f"progress {row['progress']:.0f}%, saved in {saved.seconds:.1f} s")
+                    bar.write(
+                        f"episode {saved.index} (seed {row['seed']}): {saved.num_frames} frames, "
+                        f"progress {row['progress']:.0f}%, saved in {saved.seconds:.1f} s"
+                    )
                 row.update(saved=saved)
     finally:
         bar.close()

@@ -146,7 +146,9 @@ class DatasetSchema:
                 dof_mask=(True,) * ACTION_DIM if dof_mask is None else tuple(bool(b) for b in dof_mask),
             )
         except (KeyError, TypeError, ValueError, IndexError) as e:
-            raise CollectionError(f"meta/info.json does not describe a Wall Studio dataset ({type(e).__name__}: {e})") from None
+            raise CollectionError(
+                f"meta/info.json does not describe a Wall Studio dataset ({type(e).__name__}: {e})"
+            ) from None
 
     def dof_mask_array(self) -> np.ndarray:
         return np.asarray(self.dof_mask, dtype=np.float32)  # (26,)

@@ -147,9 +147,7 @@ class _Channels:
             if schema not in self.schema_ids:
                 data = json.dumps(SCHEMAS[schema]).encode()
                 self.schema_ids[schema] = self.writer.register_schema(schema, SchemaEncoding.JSONSchema, data)
-            self.channel_ids[topic] = self.writer.register_channel(
-                topic, MessageEncoding.JSON, self.schema_ids[schema]
-            )
+            self.channel_ids[topic] = self.writer.register_channel(topic, MessageEncoding.JSON, self.schema_ids[schema])
         self.writer.add_message(self.channel_ids[topic], t_ns, json.dumps(msg).encode(), t_ns)
 
 
@@ -202,9 +200,7 @@ def _log(t_ns: int, message: str, name: str) -> dict:
     return {"timestamp": _stamp(t_ns), "level": LOG_INFO, "message": message, "name": name, "file": "", "line": 0}
 
 
-def _write_frame(
-    ch: _Channels, frame: RecordedFrame, schema: DatasetSchema, mask: list, t: int, quality: int
-) -> None:
+def _write_frame(ch: _Channels, frame: RecordedFrame, schema: DatasetSchema, mask: list, t: int, quality: int) -> None:
     stamp = _stamp(t)
     if frame.images is None:
         raise CollectionError("a frame has no images; render them before writing the MCAP file")
@@ -224,8 +220,13 @@ def _write_frame(
         position, orientation = _xyz(pos), _xyzw(quat)
         pose = {"timestamp": stamp, "frame_id": "base", "pose": {"position": position, "orientation": orientation}}
         ch.write(f"/ee_pose/{arm}", "foxglove.PoseInFrame", t, pose)
-        tf = {"timestamp": stamp, "parent_frame_id": "base", "child_frame_id": f"{arm}_ee",
-              "translation": position, "rotation": orientation}
+        tf = {
+            "timestamp": stamp,
+            "parent_frame_id": "base",
+            "child_frame_id": f"{arm}_ee",
+            "translation": position,
+            "rotation": orientation,
+        }
         ch.write("/tf", "foxglove.FrameTransform", t, tf)
     for event in frame.events:
         ch.write("/events", "foxglove.Log", t, _log(t, event, "rubric"))

@@ -30,8 +30,9 @@ def check_name(name: str, what: str = "name") -> str:
     if ".." in name:
         raise CollectionError(f"invalid {what} {name!r}: it contains '..'; use {_RULE}")
     if len(name) > MAX_NAME_LEN:
-        raise CollectionError(f"invalid {what} {name[:20]!r}...: it is {len(name)} characters long; "
-                              f"at most {MAX_NAME_LEN}")
+        raise CollectionError(
+            f"invalid {what} {name[:20]!r}...: it is {len(name)} characters long; at most {MAX_NAME_LEN}"
+        )
     if not _NAME_RE.fullmatch(name):
         bad = sorted({c for c in name if not (c.isascii() and (c.isalnum() or c in "._-"))})
         detail = f"characters {bad!r} are not allowed" if bad else "it must start with a letter or digit"

@@ -65,9 +65,7 @@ class PendingStore:
 
     # -- writing ---------------------------------------------------------------------------------
 
-    def write(
-        self, instruction: str, frames: list[RecordedFrame], annotation: EpisodeAnnotation, context: dict
-    ) -> str:
+    def write(self, instruction: str, frames: list[RecordedFrame], annotation: EpisodeAnnotation, context: dict) -> str:
         """Store an episode durably; returns its name. Raises CollectionError if it cannot."""
         name = f"{self._next:06d}"
         arms = sorted({arm for f in frames for arm in f.ee_poses})
@@ -237,14 +235,16 @@ def _frames(arrays: dict[str, np.ndarray], record: dict) -> list[RecordedFrame]:
             pos, quat = arrays[f"ee_pos.{k}"][i], arrays[f"ee_quat.{k}"][i]
             if not np.isnan(pos).any():
                 poses[str(arm)] = (pos, quat)
-        out.append(RecordedFrame(
-            state=arrays["state"][i],
-            action=arrays["action"][i],
-            joint_targets=arrays["joint_targets"][i],
-            physics_state=arrays["physics_state"][i],
-            time=float(arrays["time"][i]),
-            images=images.get(i),
-            ee_poses=poses,
-            events=tuple(str(e) for e in events.get(str(i), ())),
-        ))
+        out.append(
+            RecordedFrame(
+                state=arrays["state"][i],
+                action=arrays["action"][i],
+                joint_targets=arrays["joint_targets"][i],
+                physics_state=arrays["physics_state"][i],
+                time=float(arrays["time"][i]),
+                images=images.get(i),
+                ee_poses=poses,
+                events=tuple(str(e) for e in events.get(str(i), ())),
+            )
+        )
     return out

@@ -328,8 +328,9 @@ class Recorder:
             raise CollectionError("some frames have no images; pass render=... to draw them from physics state")
         source = self._store.write(episode.instruction, episode.frames, annotation, context or {})
         self._episode = None
-        return self._submit(source, episode.instruction, len(episode.frames), self._save, episode, annotation,
-                            render, source)
+        return self._submit(
+            source, episode.instruction, len(episode.frames), self._save, episode, annotation, render, source
+        )
 
     def pending(self) -> tuple[PendingEpisode, ...]:
         """Episodes an earlier process stopped that this recorder has not queued (they need a renderer)."""
@@ -419,8 +420,9 @@ class Recorder:
         self._saved = index + 1
         seconds = time.perf_counter() - t0
         n = len(episode.frames)
-        log.info("%s: saved episode %d (%d frames in %.1f s, %.1f frames/s)", self.root.name, index, n, seconds,
-                 n / seconds)
+        log.info(
+            "%s: saved episode %d (%d frames in %.1f s, %.1f frames/s)", self.root.name, index, n, seconds, n / seconds
+        )
         return SavedEpisode(index, n, tuple(files), seconds, ann)
 
     def _write_frames(
@@ -444,14 +446,16 @@ class Recorder:
         with mcap as write_mcap:
             for k, (f, images) in enumerate(zip(episode.frames, self._images(render, episode.frames), strict=True)):
                 row = {image_key(cam): images[cam] for cam in self.schema.cameras}
-                row.update({
-                    STATE: f.state,
-                    ACTION: f.action,
-                    keys.physics_state: f.physics_state,
-                    keys.dof_mask: mask,
-                    keys.joint_targets: f.joint_targets,
-                    "task": episode.instruction,
-                })
+                row.update(
+                    {
+                        STATE: f.state,
+                        ACTION: f.action,
+                        keys.physics_state: f.physics_state,
+                        keys.dof_mask: mask,
+                        keys.joint_targets: f.joint_targets,
+                        "task": episode.instruction,
+                    }
+                )
                 _wait_for_encoders(self._ds)
                 self._ds.add_frame(row)
                 if write_mcap is not None:
@@ -484,14 +488,18 @@ class Recorder:
             raise CollectionError(f"lerobot's last episode is {last['episode_index']}, expected {index}")
         files = [meta.data_path.format(chunk_index=last["data/chunk_index"], file_index=last["data/file_index"])]
         for key in meta.video_keys:
-            files.append(meta.video_path.format(
-                video_key=key,
-                chunk_index=last[f"videos/{key}/chunk_index"],
-                file_index=last[f"videos/{key}/file_index"],
-            ))
-        files.append(DEFAULT_EPISODES_PATH.format(
-            chunk_index=last["meta/episodes/chunk_index"], file_index=last["meta/episodes/file_index"]
-        ))
+            files.append(
+                meta.video_path.format(
+                    video_key=key,
+                    chunk_index=last[f"videos/{key}/chunk_index"],
+                    file_index=last[f"videos/{key}/file_index"],
+                )
+            )
+        files.append(
+            DEFAULT_EPISODES_PATH.format(
+                chunk_index=last["meta/episodes/chunk_index"], file_index=last["meta/episodes/file_index"]
+            )
+        )
         if self.write_mcap:
             files.append(mcap_path(index))
         return files + [ANNOTATIONS_PATH]

@@ -187,8 +187,9 @@ def _env_for(scene: Scene):
     key = (scene.robot, scene.task, scene.fps, tuple(scene.image_size))
     env = _envs.get(key)
     if env is None:
-        env = _envs[key] = make_env(scene.robot, scene.task, seed=scene.seed, fps=scene.fps,
-                                    image_size=tuple(scene.image_size))
+        env = _envs[key] = make_env(
+            scene.robot, scene.task, seed=scene.seed, fps=scene.fps, image_size=tuple(scene.image_size)
+        )
         env.reset(seed=scene.seed)
     elif env.seed != scene.seed:
         env.reset(seed=scene.seed)  # another layout may change the model (object count, geoms)

@@ -261,7 +261,9 @@ register_preset(
         vision=VisionConfig(
             depth=2, hidden_size=64, intermediate_size=128, num_heads=2, fullatt_block_indexes=(1,), out_hidden_size=128
         ),
-        text=TextConfig(hidden_size=128, num_layers=2, num_heads=4, num_kv_heads=2, intermediate_size=256, mrope_section=(4, 6, 6)),
+        text=TextConfig(
+            hidden_size=128, num_layers=2, num_heads=4, num_kv_heads=2, intermediate_size=256, mrope_section=(4, 6, 6)
+        ),
         action=ActionExpertConfig(hidden_size=64, intermediate_size=128, horizon=32),  # half the VL width, as released
         sequence=SequenceConfig(image_longest_side=56),
         action_vocab_size=64,
@@ -281,8 +283,9 @@ register_preset(
         vision=VisionConfig(
             depth=2, hidden_size=64, intermediate_size=128, num_heads=2, fullatt_block_indexes=(1,), out_hidden_size=128
         ),
-        text=TextConfig(hidden_size=128, num_layers=2, num_heads=4, num_kv_heads=2, intermediate_size=256,
-                        mrope_section=(4, 6, 6)),
+        text=TextConfig(
+            hidden_size=128, num_layers=2, num_heads=4, num_kv_heads=2, intermediate_size=256, mrope_section=(4, 6, 6)
+        ),
         action=ActionExpertConfig(hidden_size=64, intermediate_size=128, horizon=32),
         sequence=SequenceConfig(image_longest_side=56),
     )

@@ -16,8 +16,15 @@ from torch import nn
 
 from policy.config import WallOSSConfig
 
-_MUON_LEAVES = ("q_proj.weight", "k_proj.weight", "v_proj.weight", "o_proj.weight",
-                "gate_proj.weight", "up_proj.weight", "down_proj.weight")
+_MUON_LEAVES = (
+    "q_proj.weight",
+    "k_proj.weight",
+    "v_proj.weight",
+    "o_proj.weight",
+    "gate_proj.weight",
+    "up_proj.weight",
+    "down_proj.weight",
+)
 _DECODER_LAYERS = "model.language_model.layers."
 
 

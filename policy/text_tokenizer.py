@@ -66,8 +66,9 @@ def _qwen2_5_vl_default() -> PreTrainedTokenizerBase:
         state["added_tokens"] = [t for t in state.get("added_tokens", []) if t["content"] not in _QWEN3_ONLY]
         (folder / "tokenizer.json").write_text(json.dumps(state, ensure_ascii=False), encoding="utf-8")
         config = json.loads((source / "tokenizer_config.json").read_text(encoding="utf-8"))
-        config["added_tokens_decoder"] = {k: v for k, v in (config.get("added_tokens_decoder") or {}).items()
-                                          if v.get("content") not in _QWEN3_ONLY}
+        config["added_tokens_decoder"] = {
+            k: v for k, v in (config.get("added_tokens_decoder") or {}).items() if v.get("content") not in _QWEN3_ONLY
+        }
         (folder / "tokenizer_config.json").write_text(json.dumps(config, ensure_ascii=False), encoding="utf-8")
         for name in ("vocab.json", "merges.txt"):  # kept so save_pretrained can write the slow files too
             if (source / name).is_file():
@@ -124,21 +125,28 @@ def add_placeholders(tokenizer: PreTrainedTokenizerBase, tokens: SpecialTokens, 
             continue
         want, next_id = getattr(tokens, name), len(tokenizer)
         if next_id != want:
-            raise PolicyError(f"{source} lacks {text} and has {next_id} tokens, so adding it would give it id "
-                              f"{next_id}; the model expects {want} (SpecialTokens.{name})")
+            raise PolicyError(
+                f"{source} lacks {text} and has {next_id} tokens, so adding it would give it id "
+                f"{next_id}; the model expects {want} (SpecialTokens.{name})"
+            )
         # Special: never split by the BPE and dropped by decode(skip_special_tokens=True).
-        added += tokenizer.add_special_tokens({"additional_special_tokens": [text]},
-                                              replace_additional_special_tokens=False)
+        added += tokenizer.add_special_tokens(
+            {"additional_special_tokens": [text]}, replace_additional_special_tokens=False
+        )
     return added
 
 
-def check_special_tokens(tokenizer: PreTrainedTokenizerBase, tokens: SpecialTokens, source: str = "the tokenizer") -> None:
+def check_special_tokens(
+    tokenizer: PreTrainedTokenizerBase, tokens: SpecialTokens, source: str = "the tokenizer"
+) -> None:
     """Every chat-template and placeholder token at the model's id; one error lists all that are not."""
     wrong = []
     for text, name in {**_CHAT_TOKENS, **PLACEHOLDERS}.items():
         got, want = _token_id(tokenizer, text), getattr(tokens, name)
         if got != want:
-            wrong.append(f"{text} to {'nothing' if got is None else got} (the model expects {want}, SpecialTokens.{name})")
+            wrong.append(
+                f"{text} to {'nothing' if got is None else got} (the model expects {want}, SpecialTokens.{name})"
+            )
     if wrong:
         raise PolicyError(f"{source} maps " + "; ".join(wrong))
 
@@ -147,7 +155,9 @@ def resolve_text_tokenizer(tokenizer: Any, tokens: SpecialTokens) -> PreTrainedT
     """A tokenizer object (checked as is), a folder to load it from, or None for the offline default."""
     if tokenizer is None or isinstance(tokenizer, (str, Path)):
         return load_text_tokenizer(tokenizer, tokens)
-    check_special_tokens(tokenizer, tokens, f"tokenizer {getattr(tokenizer, 'name_or_path', '') or type(tokenizer).__name__}")
+    check_special_tokens(
+        tokenizer, tokens, f"tokenizer {getattr(tokenizer, 'name_or_path', '') or type(tokenizer).__name__}"
+    )
     return tokenizer
 
 

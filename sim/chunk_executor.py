@@ -89,8 +89,9 @@ def _exp(r: np.ndarray) -> np.ndarray:
 
 
 class ChunkExecutor:
-    def __init__(self, fps: float, limits: ExecutorLimits = ExecutorLimits(), smooth: bool = True,
-                 lookahead: int = 1) -> None:
+    def __init__(
+        self, fps: float, limits: ExecutorLimits = ExecutorLimits(), smooth: bool = True, lookahead: int = 1
+    ) -> None:
         if fps <= 0:
             raise SimError(f"fps must be positive, got {fps}")
         self.fps, self.dt = float(fps), 1.0 / fps
@@ -103,7 +104,11 @@ class ChunkExecutor:
         self.base_inp, self.base_out = ruckig.InputParameter(3), ruckig.OutputParameter(3)
         self.base_inp.control_interface = ruckig.ControlInterface.Velocity
         bv, ba, bj = limits.base_dofs()
-        self.base_inp.max_velocity, self.base_inp.max_acceleration, self.base_inp.max_jerk = list(bv), list(ba), list(bj)
+        self.base_inp.max_velocity, self.base_inp.max_acceleration, self.base_inp.max_jerk = (
+            list(bv),
+            list(ba),
+            list(bj),
+        )
         self._base_vmax = bv * VELOCITY_MARGIN
         self.ref = np.stack([np.eye(3)] * 2)  # (2, 3, 3) rotation reference per arm
         self.chunk: ChunkTargets | None = None
@@ -117,7 +122,10 @@ class ChunkExecutor:
         self.ref = np.stack([np.asarray(target.arms[a].rot, dtype=float) for a in A.ARMS])
         x = self._vector(target, self.ref)
         self.inp.current_position, self.inp.current_velocity, self.inp.current_acceleration = (
-            list(x), [0.0] * NPOS, [0.0] * NPOS)
+            list(x),
+            [0.0] * NPOS,
+            [0.0] * NPOS,
+        )
         self.base_inp.current_position = [0.0] * 3
         self.base_inp.current_velocity = list(np.asarray(target.base_vel, dtype=float))
         self.base_inp.current_acceleration = [0.0] * 3
@@ -193,10 +201,12 @@ class ChunkExecutor:
         cur = np.array(self.inp.current_position)
         x = np.where(np.abs(x - cur) < EPS, cur, x)
         v = np.where(np.abs(v) < EPS, 0.0, v)
-        self.inp.current_velocity = list(np.where(np.abs(self.inp.current_velocity) < EPS, 0.0,
-                                                  self.inp.current_velocity))
-        self.inp.current_acceleration = list(np.where(np.abs(self.inp.current_acceleration) < EPS, 0.0,
-                                                      self.inp.current_acceleration))
+        self.inp.current_velocity = list(
+            np.where(np.abs(self.inp.current_velocity) < EPS, 0.0, self.inp.current_velocity)
+        )
+        self.inp.current_acceleration = list(
+            np.where(np.abs(self.inp.current_acceleration) < EPS, 0.0, self.inp.current_acceleration)
+        )
         self.inp.target_position, self.inp.target_velocity = list(x), list(v)
         self.inp.target_acceleration = [0.0] * NPOS
         try:
@@ -217,5 +227,7 @@ class ChunkExecutor:
         arms = {}
         for i, arm in enumerate(A.ARMS):
             o = 7 * i
-            arms[arm] = A.EETarget(x[o:o + 3].copy(), _exp(x[o + 3:o + 6]) @ self.ref[i], float(np.clip(x[o + 6], 0, 1)))
+            arms[arm] = A.EETarget(
+                x[o : o + 3].copy(), _exp(x[o + 3 : o + 6]) @ self.ref[i], float(np.clip(x[o + 6], 0, 1))
+            )
         return A.WholeBodyTarget(arms=arms, base_vel=base_vel, lift=float(x[14]), head=x[15:17].copy())

@@ -18,9 +18,9 @@ import mujoco
 import numpy as np
 
 from sim import action_space as A
+from sim.errors import SimError
 from sim.ik_limits import LimitConfig, build_limits, clip_to_ranges
 from sim.robots.robot_info import RobotInfo
-from sim.errors import SimError
 from sim.view import SimView
 
 
@@ -63,8 +63,15 @@ def check_target(target: A.WholeBodyTarget) -> None:
 
 
 class Controller:
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, robot: RobotInfo, fps: float,
-                 config: ControllerConfig = ControllerConfig(), view: SimView | None = None):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        robot: RobotInfo,
+        fps: float,
+        config: ControllerConfig = ControllerConfig(),
+        view: SimView | None = None,
+    ):
         self.model, self.data, self.robot, self.config = model, data, robot, config
         self.view = view or SimView(model, data, robot)
         self.dt = 1.0 / fps
@@ -78,8 +85,13 @@ class Controller:
         arm_dofs = {int(model.joint(j).dofadr[0]) for a in robot.arms.values() for j in a.joints}
         self._freeze = mink.DofFreezingTask(model, [d for d in range(model.nv) if d not in arm_dofs])
         self.frame_tasks = {
-            s: mink.FrameTask(a.ee_site, "site", position_cost=config.position_cost,
-                              orientation_cost=config.orientation_cost, lm_damping=config.lm_damping)
+            s: mink.FrameTask(
+                a.ee_site,
+                "site",
+                position_cost=config.position_cost,
+                orientation_cost=config.orientation_cost,
+                lm_damping=config.lm_damping,
+            )
             for s, a in robot.arms.items()
         }
         self.posture = mink.PostureTask(model, cost=config.posture_cost)
@@ -151,13 +163,19 @@ class Controller:
             t = target.arms[s]
             pos_w = base_pos + base_rot @ np.asarray(t.pos, dtype=float)
             rot_w = base_rot @ np.asarray(t.rot, dtype=float)
-            self.frame_tasks[s].set_target(
-                mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rot_w), pos_w)
-            )
+            self.frame_tasks[s].set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rot_w), pos_w))
         tasks = [*self.frame_tasks.values(), self.posture]
         try:
-            v = mink.solve_ik(self.configuration, tasks, self.dt, solver="daqp", damping=self.config.solver_damping,
-                              safety_break=False, limits=self.limits, constraints=[self._freeze])
+            v = mink.solve_ik(
+                self.configuration,
+                tasks,
+                self.dt,
+                solver="daqp",
+                damping=self.config.solver_damping,
+                safety_break=False,
+                limits=self.limits,
+                constraints=[self._freeze],
+            )
         except mink.NoSolutionFound:
             # An infeasible QP (e.g. starting inside a clearance margin) holds the arms this tick.
             self.ik_failures += 1

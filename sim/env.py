@@ -44,8 +44,15 @@ STATE_NAMES = state_names()
 
 
 class Env:
-    def __init__(self, robot: str, task: Task, seed: int, fps: int, image_size: tuple[int, int],
-                 controller_config: ControllerConfig = ControllerConfig()):
+    def __init__(
+        self,
+        robot: str,
+        task: Task,
+        seed: int,
+        fps: int,
+        image_size: tuple[int, int],
+        controller_config: ControllerConfig = ControllerConfig(),
+    ):
         if fps <= 0 or fps > 500:
             raise SimError(f"fps must be in (0, 500], got {fps}")
         if len(image_size) != 2 or min(image_size) <= 0:
@@ -214,8 +221,14 @@ class Env:
         self._close_renderers()
 
 
-def make_env(robot: str, task: str, seed: int = 0, fps: int = 30, image_size: tuple[int, int] = (224, 224),
-             controller_config: ControllerConfig = ControllerConfig()) -> Env:
+def make_env(
+    robot: str,
+    task: str,
+    seed: int = 0,
+    fps: int = 30,
+    image_size: tuple[int, int] = (224, 224),
+    controller_config: ControllerConfig = ControllerConfig(),
+) -> Env:
     """Build ``task`` for ``robot``; errors name the valid robots / tasks."""
     if robot not in robot_names():
         raise SimError(f"unknown robot {robot!r}; valid robots: {', '.join(robot_names())}")

@@ -43,18 +43,25 @@ def robot_frame_geoms(model: mujoco.MjModel, robot: RobotInfo) -> list[int]:
 
 def collision_limits(model: mujoco.MjModel, robot: RobotInfo, cfg: LimitConfig) -> list[mink.CollisionAvoidanceLimit]:
     """Arm vs arm, and arm vs fixtures (tables, shelves, floor, the mobile base's own frame)."""
+
     def split(side: str) -> tuple[list[int], list[int]]:
         arm = robot.arms[side]
         hand = set(arm.finger_bodies) | {b for b in arm.collision_bodies if b.endswith("gripper_link")}
-        return (body_geoms(model, tuple(b for b in arm.collision_bodies if b in hand)),
-                body_geoms(model, tuple(b for b in arm.collision_bodies if b not in hand)))
+        return (
+            body_geoms(model, tuple(b for b in arm.collision_bodies if b in hand)),
+            body_geoms(model, tuple(b for b in arm.collision_bodies if b not in hand)),
+        )
 
     (lh, ll), (rh, rl) = split("left"), split("right")
     obstacles = fixture_geoms(model) + robot_frame_geoms(model, robot)
 
     def limit(pairs, clearance: float) -> mink.CollisionAvoidanceLimit:
-        return mink.CollisionAvoidanceLimit(model, geom_pairs=pairs, minimum_distance_from_collisions=clearance,
-                                            collision_detection_distance=clearance + cfg.detection_distance)
+        return mink.CollisionAvoidanceLimit(
+            model,
+            geom_pairs=pairs,
+            minimum_distance_from_collisions=clearance,
+            collision_detection_distance=clearance + cfg.detection_distance,
+        )
 
     return [
         limit([(lh + ll, rh + rl)], cfg.link_clearance),

@@ -42,9 +42,7 @@ class RubricTracker:
         """Evaluate predicates; latch and return the steps newly scored at ``frame``."""
         new = self.task.evaluate(view, self.layout, self.scored) - self.scored
         # Deterministic order: the rubric's own order.
-        out = [
-            RubricEvent(s.key, s.points, frame, float(view.time)) for s in self.task.steps if s.key in new
-        ]
+        out = [RubricEvent(s.key, s.points, frame, float(view.time)) for s in self.task.steps if s.key in new]
         self.events.extend(out)
         return out
 

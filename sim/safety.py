@@ -76,14 +76,23 @@ class ChunkTargets:
 
     def row(self, k: int) -> A.WholeBodyTarget:
         return A.WholeBodyTarget(
-            arms={arm: A.EETarget(self.pos[k, i].copy(), self.rot[k, i].copy(), float(self.gripper[k, i]))
-                  for i, arm in enumerate(A.ARMS)},
-            base_vel=self.base_vel[k].copy(), lift=float(self.lift[k]), head=self.head[k].copy(),
+            arms={
+                arm: A.EETarget(self.pos[k, i].copy(), self.rot[k, i].copy(), float(self.gripper[k, i]))
+                for i, arm in enumerate(A.ARMS)
+            },
+            base_vel=self.base_vel[k].copy(),
+            lift=float(self.lift[k]),
+            head=self.head[k].copy(),
         )
 
 
-def chunk_targets(chunk: np.ndarray, pose: dict[str, tuple[np.ndarray, np.ndarray]], mask: np.ndarray,
-                  lift: float = 0.0, head: np.ndarray | None = None) -> ChunkTargets:
+def chunk_targets(
+    chunk: np.ndarray,
+    pose: dict[str, tuple[np.ndarray, np.ndarray]],
+    mask: np.ndarray,
+    lift: float = 0.0,
+    head: np.ndarray | None = None,
+) -> ChunkTargets:
     """(K, 26) chunk-relative actions + the EE poses at the observation tick -> absolute targets.
 
     Dimensions the robot lacks (``mask`` False) keep the current ``lift`` / ``head`` and zero base speed.
@@ -147,9 +156,15 @@ def check_targets(t: ChunkTargets, limits: SafetyLimits, frame: int) -> Verdict:
     if dist.max() > limits.projection:
         k, i = np.unravel_index(int(dist.argmax()), dist.shape)
         p = np.round(t.pos[k, i], 3).tolist()
-        return Verdict(Fault("workspace", f"{A.ARMS[i]} EE target {p} at row {k} is {dist[k, i]:.3f} m outside the "
-                                          f"workspace box {np.round(lo, 2).tolist()}..{np.round(hi, 2).tolist()} "
-                                          f"(base frame; up to {limits.projection} m is projected)", frame))
+        return Verdict(
+            Fault(
+                "workspace",
+                f"{A.ARMS[i]} EE target {p} at row {k} is {dist[k, i]:.3f} m outside the "
+                f"workspace box {np.round(lo, 2).tolist()}..{np.round(hi, 2).tolist()} "
+                f"(base frame; up to {limits.projection} m is projected)",
+                frame,
+            )
+        )
     clipped = {"workspace": float(dist.max())}
     t.pos[:] = proj
     clipped["gripper"] = _saturate(t.gripper, 0.0, 1.0)
@@ -175,5 +190,7 @@ def hold_target(env) -> A.WholeBodyTarget:
     v = env.view
     return A.WholeBodyTarget(
         arms={arm: A.EETarget(*v.ee_pose_base(arm), v.gripper_opening(arm)) for arm in A.ARMS},
-        base_vel=np.zeros(3), lift=v.lift_height(), head=v.head_angles(),
+        base_vel=np.zeros(3),
+        lift=v.lift_height(),
+        head=v.head_angles(),
     )

@@ -36,10 +36,12 @@ class Bounds:
 
     def sample(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
         """(2,) uniform xy, ``margin`` inside the bounds."""
-        return np.array([
-            rng.uniform(self.x[0] + margin, self.x[1] - margin),
-            rng.uniform(self.y[0] + margin, self.y[1] - margin),
-        ])
+        return np.array(
+            [
+                rng.uniform(self.x[0] + margin, self.x[1] - margin),
+                rng.uniform(self.y[0] + margin, self.y[1] - margin),
+            ]
+        )
 
 
 # Where both robots' grippers reach the table top comfortably, pointing down (world xy).
@@ -48,25 +50,52 @@ WORKSPACE = Bounds(x=(0.35, 0.65), y=(-0.25, 0.25))
 
 def add_floor_and_lights(spec: mujoco.MjSpec) -> None:
     spec.add_texture(
-        name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-        rgb1=[0.62, 0.66, 0.72], rgb2=[0.25, 0.27, 0.3], width=256, height=1536,
+        name="sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=[0.62, 0.66, 0.72],
+        rgb2=[0.25, 0.27, 0.3],
+        width=256,
+        height=1536,
     )
     spec.add_texture(
-        name="floor_tex", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-        rgb1=[0.42, 0.44, 0.46], rgb2=[0.36, 0.38, 0.40], width=256, height=256,
+        name="floor_tex",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        rgb1=[0.42, 0.44, 0.46],
+        rgb2=[0.36, 0.38, 0.40],
+        width=256,
+        height=256,
     )
     mat = spec.add_material(name="floor_mat", texrepeat=[6, 6], reflectance=0.05)
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_tex"
     spec.worldbody.add_geom(
-        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[6, 6, 0.05], material="floor_mat", condim=3,
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[6, 6, 0.05],
+        material="floor_mat",
+        condim=3,
         # contype 4: everything lands on the floor, but the mobile base's chassis (contype 2,
         # conaffinity 3) glides over it on its joints instead of dragging on it.
-        contype=4, conaffinity=1,
+        contype=4,
+        conaffinity=1,
     )
-    spec.worldbody.add_light(name="key", pos=[0.3, -0.6, 2.5], dir=[0.1, 0.3, -1], diffuse=[0.6, 0.6, 0.6],
-                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)
-    spec.worldbody.add_light(name="fill", pos=[0.6, 0.8, 2.0], dir=[0, -0.4, -1], diffuse=[0.35, 0.35, 0.35],
-                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)
+    spec.worldbody.add_light(
+        name="key",
+        pos=[0.3, -0.6, 2.5],
+        dir=[0.1, 0.3, -1],
+        diffuse=[0.6, 0.6, 0.6],
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        castshadow=False,
+    )
+    spec.worldbody.add_light(
+        name="fill",
+        pos=[0.6, 0.8, 2.0],
+        dir=[0, -0.4, -1],
+        diffuse=[0.35, 0.35, 0.35],
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        castshadow=False,
+    )
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.3, 0.3, 0.3]
     spec.visual.map.znear = 0.01
@@ -93,14 +122,22 @@ def add_table(
     body = spec.worldbody.add_body(name=name, pos=[center[0], center[1], 0.0])
     sx, sy = size[0] / 2, size[1] / 2
     body.add_geom(
-        name=f"{name}/top", type=mujoco.mjtGeom.mjGEOM_BOX, size=[sx, sy, TABLE_THICKNESS / 2],
-        pos=[0, 0, height - TABLE_THICKNESS / 2], rgba=list(rgba), friction=[1.0, 0.005, 0.0001], condim=3,
+        name=f"{name}/top",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[sx, sy, TABLE_THICKNESS / 2],
+        pos=[0, 0, height - TABLE_THICKNESS / 2],
+        rgba=list(rgba),
+        friction=[1.0, 0.005, 0.0001],
+        condim=3,
     )
     leg_h = (height - TABLE_THICKNESS) / 2
     for i, (dx, dy) in enumerate([(1, 1), (1, -1), (-1, 1), (-1, -1)]):
         body.add_geom(
-            name=f"{name}/leg{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.025, 0.025, leg_h],
-            pos=[dx * (sx - 0.05), dy * (sy - 0.05), leg_h], rgba=[0.25, 0.22, 0.2, 1.0],
+            name=f"{name}/leg{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[0.025, 0.025, leg_h],
+            pos=[dx * (sx - 0.05), dy * (sy - 0.05), leg_h],
+            rgba=[0.25, 0.22, 0.2, 1.0],
         )
     return body
 

@@ -11,9 +11,9 @@ from functools import cached_property
 import mujoco
 import numpy as np
 
+from sim.errors import SimError
 from sim.robots.robot_info import RobotInfo
 from sim.rotations import axis_angle_to_matrix
-from sim.errors import SimError
 
 CONTACT_TOLERANCE = 1e-3  # a contact counts once the geoms are this close [m]
 
@@ -32,8 +32,11 @@ class SimView:
     def _id(self, kind: mujoco.mjtObj, name: str) -> int:
         i = mujoco.mj_name2id(self.model, kind, name)
         if i < 0:
-            kinds = {mujoco.mjtObj.mjOBJ_BODY: self.model.nbody, mujoco.mjtObj.mjOBJ_SITE: self.model.nsite,
-                     mujoco.mjtObj.mjOBJ_JOINT: self.model.njnt}
+            kinds = {
+                mujoco.mjtObj.mjOBJ_BODY: self.model.nbody,
+                mujoco.mjtObj.mjOBJ_SITE: self.model.nsite,
+                mujoco.mjtObj.mjOBJ_JOINT: self.model.njnt,
+            }
             names = [mujoco.mj_id2name(self.model, kind, k) for k in range(kinds.get(kind, 0))]
             label = kind.name.removeprefix("mjOBJ_").lower()
             raise SimError(f"unknown {label} {name!r}; valid: {', '.join(n for n in names if n)}")

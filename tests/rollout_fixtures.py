@@ -34,8 +34,14 @@ def synthetic_stats(mask: np.ndarray) -> dict[str, NormStats]:
     return {"action": action, f"observation.state/{SOURCE}": state}
 
 
-def write_debug_run(run_dir: Path, mask: np.ndarray, step: int = 5, seed: int = 0,
-                    cameras: tuple[str, ...] | None = None, nan_output: bool = False) -> Path:
+def write_debug_run(
+    run_dir: Path,
+    mask: np.ndarray,
+    step: int = 5,
+    seed: int = 0,
+    cameras: tuple[str, ...] | None = None,
+    nan_output: bool = False,
+) -> Path:
     """RUN_DIR/latest -> checkpoints/step_N/{model/, norm_stats.json, trainer.json}; returns the run dir.
 
     ``nan_output`` stores a NaN velocity-head bias, so the real model predicts NaN chunks.
@@ -49,9 +55,18 @@ def write_debug_run(run_dir: Path, mask: np.ndarray, step: int = 5, seed: int = 
     model.save_pretrained(ckpt / "model")
     save_stats(synthetic_stats(mask), ckpt / "norm_stats.json")
     train_config = {"preset": "debug", "cameras": list(cameras) if cameras else None}
-    (ckpt / "trainer.json").write_text(json.dumps({
-        "format": "wall-oss-train-checkpoint/1", "step": step, "world_size": 1, "train_config": train_config,
-        "model": "model", "norm_stats": "norm_stats.json", "tokenizer": None,
-    }))
+    (ckpt / "trainer.json").write_text(
+        json.dumps(
+            {
+                "format": "wall-oss-train-checkpoint/1",
+                "step": step,
+                "world_size": 1,
+                "train_config": train_config,
+                "model": "model",
+                "norm_stats": "norm_stats.json",
+                "tokenizer": None,
+            }
+        )
+    )
     (run_dir / "latest").write_text(f"checkpoints/{ckpt.name}\n")
     return run_dir

@@ -60,8 +60,17 @@ def trained(data):
     config = make_config("tiny", horizon=H, state_dim=8, visual_dim=32, next_obs_dim=8)
     torch.manual_seed(0)
     untrained = RVQActionTokenizer(config)
-    tok, history = train_rvq(tr["actions"], tr["state"], tr["visual"], STEPS, dof_mask=tr["dof_mask"],
-                             next_obs=tr["next_obs"], config=config, progress=False, lr=3e-3)
+    tok, history = train_rvq(
+        tr["actions"],
+        tr["state"],
+        tr["visual"],
+        STEPS,
+        dof_mask=tr["dof_mask"],
+        next_obs=tr["next_obs"],
+        config=config,
+        progress=False,
+        lr=3e-3,
+    )
     return tok, history, untrained
 
 
@@ -310,16 +319,43 @@ def test_train_entry_point_reports_error_by_depth(data, tmp_path, capsys):
     d = {k: v[:128] for k, v in data.items()}
     np.savez(tmp_path / "chunks.npz", **d)
     out = tmp_path / "tok"
-    rc = train_main(["--data", str(tmp_path / "chunks.npz"), "--out", str(out), "--steps", "5",
-                     "--preset", "tiny", "--levels", "3", "--batch-size", "16"])
+    rc = train_main(
+        [
+            "--data",
+            str(tmp_path / "chunks.npz"),
+            "--out",
+            str(out),
+            "--steps",
+            "5",
+            "--preset",
+            "tiny",
+            "--levels",
+            "3",
+            "--batch-size",
+            "16",
+        ]
+    )
     assert rc == 0
     printed = capsys.readouterr().out
     assert printed.count("RVQ depth") == 3
     report = json.loads((out / "train_report.json").read_text())
     assert len(report["recon_mse_by_depth"]) == 3 and len(report["history"]) == 5
     assert load_action_tokenizer(out).config.num_levels == 3
-    assert train_main(["--data", str(tmp_path / "chunks.npz"), "--out", str(tmp_path / "fast"),
-                       "--tokenizer", "fast", "--vocab-size", "512"]) == 0
+    assert (
+        train_main(
+            [
+                "--data",
+                str(tmp_path / "chunks.npz"),
+                "--out",
+                str(tmp_path / "fast"),
+                "--tokenizer",
+                "fast",
+                "--vocab-size",
+                "512",
+            ]
+        )
+        == 0
+    )
     assert "FAST" in capsys.readouterr().out
     assert isinstance(load_action_tokenizer(tmp_path / "fast"), FASTTokenizer)
     assert train_main(["--data", str(tmp_path / "missing.npz"), "--out", str(out)]) == 2
@@ -331,7 +367,12 @@ def test_documented_command_runs_the_entry_point():
     import sys
     from pathlib import Path
 
-    result = subprocess.run([sys.executable, "-m", "policy.tokenizer", "--help"], capture_output=True, text=True,
-                            timeout=120, cwd=Path(__file__).resolve().parents[1])
+    result = subprocess.run(
+        [sys.executable, "-m", "policy.tokenizer", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith("usage: python -m policy.tokenizer ") and "--tokenizer {rvq,fast}" in result.stdout

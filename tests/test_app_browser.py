@@ -17,7 +17,9 @@ CHROMIUM = "/usr/bin/chromium"
 VIEWPORT = (1000, 700)
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update"]
 
-pytestmark = pytest.mark.skipif(shutil.which(CHROMIUM) is None, reason="needs Debian chromium (apt-get install chromium)")
+pytestmark = pytest.mark.skipif(
+    shutil.which(CHROMIUM) is None, reason="needs Debian chromium (apt-get install chromium)"
+)
 
 
 def _free_port() -> int:
@@ -47,7 +49,9 @@ def _drag_gizmo(page, view, arm: str, width: int, height: int) -> int:
     g = view.teleop.gizmos[arm]
     centre, rot = np.array(g.position), quat_to_mat(g.wxyz)
     c_px = _project(view.client.camera, centre, width, height)
-    arrows = [_project(view.client.camera, centre + 0.75 * GIZMO_SCALE * rot[:, k], width, height) - c_px for k in range(3)]
+    arrows = [
+        _project(view.client.camera, centre + 0.75 * GIZMO_SCALE * rot[:, k], width, height) - c_px for k in range(3)
+    ]
     arrow = max(arrows, key=np.linalg.norm)
     start, step = c_px + arrow, 5 * arrow / np.linalg.norm(arrow)
     if np.dot(step, np.array([width / 2, height / 2]) - start) < 0:
@@ -74,9 +78,10 @@ def _wait(predicate, timeout: float, what: str) -> None:
 
 @pytest.fixture()
 def app(tmp_path):
+    from rollout_fixtures import write_debug_run
+
     from app.server import start
     from app.studio import StudioConfig
-    from rollout_fixtures import write_debug_run
     from sim.robots import get_robot
 
     # A debug-preset checkpoint for the Ask tab (its answers are noise; what matters is that asking works).
@@ -129,7 +134,9 @@ def test_record_from_the_browser(app, tmp_path):
         panel_left = release.bounding_box()["x"]
         for arm in ("left", "right"):
             x, y = _project(view.client.camera, studio.ee_pose_world(arm)[0], *VIEWPORT)
-            assert 0 < x < panel_left - 10 and 0 < y < VIEWPORT[1], f"{arm} gripper at {(x, y)}, panel from x={panel_left}"
+            assert 0 < x < panel_left - 10 and 0 < y < VIEWPORT[1], (
+                f"{arm} gripper at {(x, y)}, panel from x={panel_left}"
+            )
 
         page.get_by_role("button", name="Start recording").click(timeout=60_000)
         _wait(lambda: studio.recording_status().recording, 30, "recording to start")
@@ -141,7 +148,9 @@ def test_record_from_the_browser(app, tmp_path):
         ask = next(p for p in view._extra_panels if type(p).__name__ == "AskPanel")
         page.get_by_role("tab", name="Ask").click(timeout=30_000)
         page.get_by_role("button", name="Ask", exact=True).click(timeout=60_000)
-        _wait(lambda: ask.answer.content.startswith(("**Answer**", "The model", "Could not")), 240, "the model's answer")
+        _wait(
+            lambda: ask.answer.content.startswith(("**Answer**", "The model", "Could not")), 240, "the model's answer"
+        )
         assert ask.answer.content.startswith("**Answer**"), ask.answer.content
         assert studio.recording_status().recording
         page.get_by_role("tab", name="Teleop").click(timeout=30_000)

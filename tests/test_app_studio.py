@@ -362,8 +362,9 @@ def test_kill_with_stopped_episodes_queued_saves_them_next_time(tmp_path):
 
     from collection.annotations import Annotations
 
-    proc = subprocess.run([sys.executable, "-c", _KILLED_WITH_SAVES_QUEUED, str(tmp_path)], capture_output=True,
-                          timeout=240)
+    proc = subprocess.run(
+        [sys.executable, "-c", _KILLED_WITH_SAVES_QUEUED, str(tmp_path)], capture_output=True, timeout=240
+    )
     assert proc.returncode == -9, proc.stderr.decode()[-2000:]
     s = Studio(StudioConfig(data_dir=tmp_path, **SMALL))
     try:

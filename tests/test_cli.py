@@ -79,9 +79,11 @@ def test_suites_expand_beside_tasks_once_each():
 def test_eval_prints_per_category_averages():
     from app.rollouts.eval import _by_category, format_table
 
-    tasks = {"switch_pressing": {"progress": 60.0, "success_rate": 0.0, "episodes": [1]},
-             "block_sorting": {"progress": 80.0, "success_rate": 0.5, "episodes": [1]},
-             "pot_lid_covering": {"progress": 30.0, "success_rate": 0.0, "episodes": [1]}}
+    tasks = {
+        "switch_pressing": {"progress": 60.0, "success_rate": 0.0, "episodes": [1]},
+        "block_sorting": {"progress": 80.0, "success_rate": 0.5, "episodes": [1]},
+        "pot_lid_covering": {"progress": 30.0, "success_rate": 0.0, "episodes": [1]},
+    }
     cats = _by_category(tasks)
     assert cats["semantic"]["progress"] == 70.0 and cats["rigid"]["progress"] == 30.0
     report = {"tasks": tasks, "average": {"progress": 170 / 3, "success_rate": 0.5 / 3}, "categories": cats}

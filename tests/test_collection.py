@@ -278,8 +278,13 @@ def test_annotations_survive_reopen(tmp_path):
     rubric = (RubricMark("grasp", 2.0, 2, 0.07), RubricMark("lift", 3.0, 4, 0.13))
     with Recorder(root, make_schema()) as rec:
         saved = record(
-            rec, 6, paraphrases=("put one cube on the other",), rubric=rubric, progress=50.0,
-            segments=(Segment("grasp", 0, 3), Segment("lift", 3, 6)), tags=("demo",),
+            rec,
+            6,
+            paraphrases=("put one cube on the other",),
+            rubric=rubric,
+            progress=50.0,
+            segments=(Segment("grasp", 0, 3), Segment("lift", 3, 6)),
+            tags=("demo",),
         )
     assert saved.annotation.num_frames == 6 and saved.annotation.episode_index == 0
     doc = json.loads((root / ANNOTATIONS_PATH).read_text())
@@ -391,8 +396,9 @@ def test_record_demos_with_a_real_task(tmp_path):
 
     with pytest.raises(CollectionError, match="dataset name '../up'"):
         record_demos("color_block_sorting", "aloha", 1, tmp_path, dataset="../up", progress=False)
-    summary = record_demos("color_block_sorting", "aloha", 2, tmp_path, seed=5, image_size=(64, 64),
-                           progress=False, max_frames=4)
+    summary = record_demos(
+        "color_block_sorting", "aloha", 2, tmp_path, seed=5, image_size=(64, 64), progress=False, max_frames=4
+    )
     root = tmp_path / "aloha_color_block_sorting"
     assert summary["dataset"] == str(root.resolve())
     json.dumps(summary)  # JSON-serialisable
@@ -487,7 +493,9 @@ def test_kill9_with_stopped_episodes_queued_saves_them_on_reopen(tmp_path):
         assert rec.recovered == "rolled back the interrupted save of episode 0"  # killed inside the first
         assert rec.resumed == [] and rec.num_episodes == 0
         assert [(p.num_frames, p.annotation.seed, p.needs_render) for p in rec.pending()] == [
-            (4, 10, True), (3, 11, True), (5, 12, True)
+            (4, 10, True),
+            (3, 11, True),
+            (5, 12, True),
         ]
     with Recorder(root, schema, render_pending=lambda p: render) as rec:
         saved = [f.result(timeout=120) for f in rec.resumed]
@@ -500,7 +508,9 @@ def test_kill9_with_stopped_episodes_queued_saves_them_on_reopen(tmp_path):
     assert abs(ds[4 + 2]["observation.images.head"].numpy().mean() * 255 - image(2, 0)[0, 0, 0]) < 4
     ann = Annotations.load(root)
     assert [(ann.get(i).seed, ann.get(i).tags, ann.get(i).num_frames) for i in range(3)] == [
-        (10, ("ep0",), 4), (11, ("ep1",), 3), (12, ("ep2",), 5)
+        (10, ("ep0",), 4),
+        (11, ("ep1",), 3),
+        (12, ("ep2",), 5),
     ]
 
 
@@ -523,7 +533,10 @@ def test_malformed_pending_files_are_set_aside(tmp_path):
         assert "kept aside as 000000.npz.broken, 000000.json.broken" in problems
         assert record(rec, 2, episode=1).index == 1
     assert sorted(p.name for p in pending.iterdir()) == [
-        "000000.json.broken", "000000.npz.broken", "000001.json.broken", "000002.npz.broken"
+        "000000.json.broken",
+        "000000.npz.broken",
+        "000001.json.broken",
+        "000002.npz.broken",
     ]
     with Recorder(root, make_schema()) as rec:  # reported once; the files stay for a human to look at
         assert rec.pending_problems == () and rec.num_episodes == 2

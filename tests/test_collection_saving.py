@@ -10,10 +10,10 @@ import threading
 
 import numpy as np
 import pytest
+from test_collection import CAMS, REPO, annotation, frame, image, load, make_schema, record
 
 from collection import Annotations, Recorder, episode_physics_states
 from collection.features import CURRENT_KEYS, LEGACY_KEYS, keys_of
-from test_collection import CAMS, REPO, annotation, frame, image, load, make_schema, record
 
 
 def test_policy_features_are_the_cameras_and_the_state(tmp_path):
@@ -68,7 +68,10 @@ def test_each_codec_decodes_with_torchcodec(tmp_path, vcodec):
 
     path = root / ds.meta.get_video_file_path(0, f"observation.images.{CAMS[0]}")
     with av.open(str(path)) as container:
-        assert container.streams.video[0].codec_context.codec.id == av.Codec({"h264": "h264", "libsvtav1": "av1"}[vcodec]).id
+        assert (
+            container.streams.video[0].codec_context.codec.id
+            == av.Codec({"h264": "h264", "libsvtav1": "av1"}[vcodec]).id
+        )
 
 
 def test_unknown_codec_is_refused(tmp_path):
@@ -151,8 +154,9 @@ QUIET_CHILD = textwrap.dedent(
 @pytest.mark.parametrize("vcodec", ["h264", "libsvtav1"])
 def test_encoders_log_nothing(tmp_path, vcodec):
     script = QUIET_CHILD.format(repo=str(REPO), tests=str(REPO / "tests"))
-    proc = subprocess.run([sys.executable, "-c", script, str(tmp_path / "ds"), vcodec], capture_output=True,
-                          text=True, timeout=240)
+    proc = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path / "ds"), vcodec], capture_output=True, text=True, timeout=240
+    )
     assert proc.returncode == 0 and proc.stdout.strip() == "DONE", proc.stderr[-2000:]
     noise = [line for line in proc.stderr.splitlines() if "x264" in line or "Svt[" in line or "SVT" in line]
     assert noise == [], noise[:5]

@@ -38,10 +38,17 @@ def _targets(env, n: int, pause: tuple[int, int] | None) -> list[A.WholeBodyTarg
             step += 1
         lp, lr = start["left"]
         rot = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), 0.02 * step) @ lr
-        out.append(A.WholeBodyTarget(
-            arms={"left": A.EETarget(lp + np.array([0.006, 0.0, 0.004]) * step, rot, 1.0),
-                  "right": A.EETarget(start["right"][0], start["right"][1], 0.8)},
-            base_vel=np.zeros(3), lift=0.0, head=np.zeros(2)))
+        out.append(
+            A.WholeBodyTarget(
+                arms={
+                    "left": A.EETarget(lp + np.array([0.006, 0.0, 0.004]) * step, rot, 1.0),
+                    "right": A.EETarget(start["right"][0], start["right"][1], 0.8),
+                },
+                base_vel=np.zeros(3),
+                lift=0.0,
+                head=np.zeros(2),
+            )
+        )
     return out
 
 
@@ -65,11 +72,19 @@ def ours(tmp_path_factory):
                 rec.add_frame(obs)
             half = n // 2
             steps = env.instruction.steps
-            rec.save_episode(EpisodeAnnotation(
-                task="block_sorting", robot="aloha", source="teleop", instruction=env.instruction.goal, seed=SEED,
-                paraphrases=env.instruction.paraphrases,
-                segments=(Segment(steps[0], 0, half), Segment(steps[1], half, n)),
-                rubric=(RubricMark("place_0", 2.0, half, half / FPS),), num_frames=n))
+            rec.save_episode(
+                EpisodeAnnotation(
+                    task="block_sorting",
+                    robot="aloha",
+                    source="teleop",
+                    instruction=env.instruction.goal,
+                    seed=SEED,
+                    paraphrases=env.instruction.paraphrases,
+                    segments=(Segment(steps[0], 0, half), Segment(steps[1], half, n)),
+                    rubric=(RubricMark("place_0", 2.0, half, half / FPS),),
+                    num_frames=n,
+                )
+            )
             commanded.append(targets)
     env.close()
     return root, commanded
@@ -92,14 +107,21 @@ def foreign(tmp_path_factory):
     poses = []
     for _ in range(2):
         t = np.arange(9)[:, None]
-        pose = np.concatenate([0.3 + 0.01 * t, 0.1 + 0.0 * t, 0.2 + 0.005 * t, 0.05 * t, -0.03 * t, 2.9 + 0.1 * t,
-                               0.04 + 0.0 * t], axis=1)  # yaw crosses +-pi: continuous in 6D, not in Euler
+        pose = np.concatenate(
+            [0.3 + 0.01 * t, 0.1 + 0.0 * t, 0.2 + 0.005 * t, 0.05 * t, -0.03 * t, 2.9 + 0.1 * t, 0.04 + 0.0 * t], axis=1
+        )  # yaw crosses +-pi: continuous in 6D, not in Euler
         pose = np.concatenate([pose, pose + [0, -0.2, 0, 0, 0, 0, 0]], axis=1).astype(np.float32)  # (9, 14)
         act = np.roll(pose, -1, axis=0)
         act[-1] = pose[-1]
         for k in range(len(pose)):
-            ds.add_frame({"observation.images.top": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
-                          "observation.eef": pose[k], "action": act[k], "task": "stack the cups"})
+            ds.add_frame(
+                {
+                    "observation.images.top": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+                    "observation.eef": pose[k],
+                    "action": act[k],
+                    "task": "stack the cups",
+                }
+            )
         ds.save_episode()
         poses.append((pose, act))
     ds.finalize()
@@ -112,9 +134,17 @@ FOREIGN_MAPPING = {
     "cameras": {"head": "observation.images.top"},
     "state_key": "observation.eef",
     "arms": {
-        arm: {"state": {"key": "observation.eef", "pos": o, "rot": o + 3, "rotation": "euler:xyz"},
-              "action": {"key": "action", "pos": o, "rot": o + 3, "rotation": "euler:xyz", "gripper": o + 6,
-                         "gripper_range": [0.0, 0.08]}}
+        arm: {
+            "state": {"key": "observation.eef", "pos": o, "rot": o + 3, "rotation": "euler:xyz"},
+            "action": {
+                "key": "action",
+                "pos": o,
+                "rot": o + 3,
+                "rotation": "euler:xyz",
+                "gripper": o + 6,
+                "gripper_range": [0.0, 0.08],
+            },
+        }
         for arm, o in (("left", 0), ("right", 7))
     },
 }
@@ -211,8 +241,9 @@ def test_action_samples_collate_with_codes_and_instructions(training_set, config
     sample = data.action_sample(0, 20, rng)
     h = training_set.horizon(training_set.sources[0])
     assert sample.action_mask.sum() == 4 and h == FPS  # 24 frames: 20..23 valid, the rest padding
-    expected_codes = fast.encode(torch.from_numpy(training_set.normalized_chunk(0, 20)[0][None]),
-                                 torch.from_numpy(masks[:1]))[0]
+    expected_codes = fast.encode(
+        torch.from_numpy(training_set.normalized_chunk(0, 20)[0][None]), torch.from_numpy(masks[:1])
+    )[0]
     ar = sample.input_ids[sample.token_types == 3] - config.action_token_offset
     assert ar.tolist() == [c for c in expected_codes.tolist() if c >= 0] and len(ar) > 0
     np.testing.assert_allclose(sample.actions[:4], training_set.normalized_chunk(0, 20)[0][:4])
@@ -263,10 +294,16 @@ def test_bridge_point_lies_on_the_object(source, config):
     kinds = {q.kind for q in qas}
     assert {"point", "box", "next_step", "progress", "which_object"} <= kinds
     mh, mw = model_image_size(64, 64, config)
-    points = {q.question.split(" the ")[1].split("?")[0]: parse_groundings(q.answer)[0].coords
-              for q in qas if q.kind == "point"}
-    boxes = {q.question.split(" of the ")[1].rstrip("."): parse_groundings(q.answer)[0].coords
-             for q in qas if q.kind == "box"}
+    points = {
+        q.question.split(" the ")[1].split("?")[0]: parse_groundings(q.answer)[0].coords
+        for q in qas
+        if q.kind == "point"
+    }
+    boxes = {
+        q.question.split(" of the ")[1].rstrip("."): parse_groundings(q.answer)[0].coords
+        for q in qas
+        if q.kind == "box"
+    }
     assert boxes and set(boxes) <= set(points)
     for name, (x1, y1, x2, y2) in boxes.items():  # the object's point lies inside its projected 3D box
         x, y = points[name]
@@ -356,11 +393,12 @@ def test_foreign_dataset_maps_euler_absolute_poses(foreign, tmp_path):
     for k in range(5):
         for i, (arm, o) in enumerate((("left", 0), ("right", 7))):
             pos_s, rot_s, grip_i = A.ARM_SLICES[arm]
-            np.testing.assert_allclose(chunk[k, pos_s], act[2 + k, o:o + 3] - pose[2, o:o + 3], atol=1e-6)
-            r_t = Rotation.from_euler("xyz", act[2 + k, o + 3:o + 6].astype(np.float64)).as_matrix()
-            r_c = Rotation.from_euler("xyz", pose[2, o + 3:o + 6].astype(np.float64)).as_matrix()
-            np.testing.assert_allclose(chunk[k, rot_s], np.concatenate([(r_t @ r_c.T)[:, 0], (r_t @ r_c.T)[:, 1]]),
-                                       atol=1e-6)
+            np.testing.assert_allclose(chunk[k, pos_s], act[2 + k, o : o + 3] - pose[2, o : o + 3], atol=1e-6)
+            r_t = Rotation.from_euler("xyz", act[2 + k, o + 3 : o + 6].astype(np.float64)).as_matrix()
+            r_c = Rotation.from_euler("xyz", pose[2, o + 3 : o + 6].astype(np.float64)).as_matrix()
+            np.testing.assert_allclose(
+                chunk[k, rot_s], np.concatenate([(r_t @ r_c.T)[:, 0], (r_t @ r_c.T)[:, 1]]), atol=1e-6
+            )
             assert chunk[k, grip_i] == pytest.approx(0.5)  # 0.04 m of an 0.08 m stroke
     assert np.all(np.abs(np.diff(chunk[:, 3:9], axis=0)) < 0.2)  # continuous through the yaw wrap
     assert src.images(0, 0)["head"].shape == (32, 32, 3)
@@ -368,8 +406,10 @@ def test_foreign_dataset_maps_euler_absolute_poses(foreign, tmp_path):
 
 def test_frame_and_tool_conventions(foreign):
     quarter = (0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # source x is our y: rotate +90 deg about z
-    arms = {arm: {side: dict(f, frame=list(quarter), tool=list(quarter)) for side, f in fields.items()}
-            for arm, fields in FOREIGN_MAPPING["arms"].items()}
+    arms = {
+        arm: {side: dict(f, frame=list(quarter), tool=list(quarter)) for side, f in fields.items()}
+        for arm, fields in FOREIGN_MAPPING["arms"].items()
+    }
     src = LeRobotSource(foreign[0], SourceMapping.from_json({**FOREIGN_MAPPING, "arms": arms}))
     plain = LeRobotSource(foreign[0], SourceMapping.from_json(FOREIGN_MAPPING))
     f = np.reshape(quarter, (3, 3))
@@ -377,8 +417,22 @@ def test_frame_and_tool_conventions(foreign):
     np.testing.assert_allclose(a.ee_pos, b.ee_pos @ f.T, atol=1e-12)
     np.testing.assert_allclose(a.target_rot, f @ b.target_rot @ f, atol=1e-12)
     with pytest.raises(PolicyError, match="rotation matrix"):
-        SourceMapping.from_json({**FOREIGN_MAPPING, "arms": {"left": {"state": {
-            "key": "observation.eef", "pos": 0, "rot": 3, "rotation": "euler:xyz", "frame": [1, 0, 0]}}}})
+        SourceMapping.from_json(
+            {
+                **FOREIGN_MAPPING,
+                "arms": {
+                    "left": {
+                        "state": {
+                            "key": "observation.eef",
+                            "pos": 0,
+                            "rot": 3,
+                            "rotation": "euler:xyz",
+                            "frame": [1, 0, 0],
+                        }
+                    }
+                },
+            }
+        )
 
 
 def test_bad_mappings_name_the_problem(foreign):
@@ -386,7 +440,11 @@ def test_bad_mappings_name_the_problem(foreign):
     with pytest.raises(PolicyError, match="observation.images.top"):
         LeRobotSource(foreign[0], SourceMapping.from_json(bad))
     with pytest.raises(PolicyError, match="euler"):
-        SourceMapping.from_json({**FOREIGN_MAPPING, "arms": {"left": {"state": {
-            "key": "observation.eef", "pos": 0, "rot": 3, "rotation": "euler"}}}})
+        SourceMapping.from_json(
+            {
+                **FOREIGN_MAPPING,
+                "arms": {"left": {"state": {"key": "observation.eef", "pos": 0, "rot": 3, "rotation": "euler"}}},
+            }
+        )
     with pytest.raises(PolicyError, match="valid"):
         SourceMapping.from_json({**FOREIGN_MAPPING, "colour": 1})

@@ -16,10 +16,10 @@ from torch import nn
 from policy.errors import PolicyError
 from policy.train import (
     OptimConfig,
+    WarmupCosine,
     assign_owners_lpt,
     broadcast_module_,
     build_optimizer,
-    WarmupCosine,
     build_schedule,
     build_schedulers,
     load_state,
@@ -101,9 +101,7 @@ def batch(step: int) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.randn(GLOBAL_BATCH, 12, generator=g), torch.randn(GLOBAL_BATCH, 6, generator=g)
 
 
-def train(
-    model: MLP, runtime: str, steps: range, rank: int, world: int, state: dict | None = None, micro: int = 1
-):
+def train(model: MLP, runtime: str, steps: range, rank: int, world: int, state: dict | None = None, micro: int = 1):
     muon, adamw = split(model)
     # Two Muon groups (the second at half the LR) so group bookkeeping across owners is exercised;
     # norms and biases on AdamW without weight decay.

@@ -11,12 +11,12 @@ import time
 from pathlib import Path
 
 import pytest
+from train_fixtures import copy_dataset, subprocess_env, tiny_dataset
 
 from app.errors import AppError, safe_child
 from app.jobs import DB_FILE, JobRegistry, TrainJobSpec
 from app.jobs.registry import is_our_process
 from app.jobs.run_files import tail_lines
-from train_fixtures import copy_dataset, subprocess_env, tiny_dataset
 
 QUICK = ("--tokenizer-steps", "20")
 
@@ -29,8 +29,17 @@ def data_dir(tmp_path_factory) -> Path:
 
 
 def _spec(name: str, steps: int, **kw) -> TrainJobSpec:
-    return TrainJobSpec(datasets=("aloha_block_sorting",), name=name, steps=steps, batch_size=1, save_every=2,
-                        mm_ratio=0.0, grad_share_every=0, extra=QUICK, **kw)
+    return TrainJobSpec(
+        datasets=("aloha_block_sorting",),
+        name=name,
+        steps=steps,
+        batch_size=1,
+        save_every=2,
+        mm_ratio=0.0,
+        grad_share_every=0,
+        extra=QUICK,
+        **kw,
+    )
 
 
 def _wait(predicate, timeout: float, what: str) -> None:
@@ -55,15 +64,18 @@ def test_names_cannot_escape_the_data_dir(tmp_path):
         TrainJobSpec(datasets=("d",), init="../../etc").trainer_args(tmp_path, tmp_path / "r")
 
 
-@pytest.mark.parametrize("field, value, message", [
-    ("steps", 99_999_999_999, "steps must be between 1 and 1,000,000, got 99,999,999,999"),
-    ("steps", 0, "steps must be between 1"),
-    ("steps", 2.5, "steps must be a whole number, got 2.5"),
-    ("batch_size", 100_000, "batch size must be between 1 and 1,024"),
-    ("lr", 5.0, "learning rate must be between 1e-08 and 1"),
-    ("lr", 0.0, "learning rate must be between"),
-    ("save_every", 2000, r"save every \(2000\) is more than steps \(1000\)"),
-])
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("steps", 99_999_999_999, "steps must be between 1 and 1,000,000, got 99,999,999,999"),
+        ("steps", 0, "steps must be between 1"),
+        ("steps", 2.5, "steps must be a whole number, got 2.5"),
+        ("batch_size", 100_000, "batch size must be between 1 and 1,024"),
+        ("lr", 5.0, "learning rate must be between 1e-08 and 1"),
+        ("lr", 0.0, "learning rate must be between"),
+        ("save_every", 2000, r"save every \(2000\) is more than steps \(1000\)"),
+    ],
+)
 def test_job_inputs_are_bounded(field, value, message):
     """Issue 14 #3: a typo must not launch a run that never ends or cannot fit."""
     with pytest.raises(AppError, match=message):
@@ -158,9 +170,11 @@ def test_dead_job_is_marked_failed_on_restart(data_dir):
     proc = subprocess.Popen([sys.executable, "-c", "pass"])
     proc.wait()
     with sqlite3.connect(data_dir / DB_FILE) as db:
-        db.execute("INSERT INTO jobs (name, config, argv, status, pid, run_dir, log_path, total_steps, created) "
-                   "VALUES ('ghost', '{}', '[\"python\", \"-m\", \"policy.train\"]', 'running', ?, ?, ?, 10, ?)",
-                   (proc.pid, str(run), str(run / "train.log"), time.time()))
+        db.execute(
+            "INSERT INTO jobs (name, config, argv, status, pid, run_dir, log_path, total_steps, created) "
+            "VALUES ('ghost', '{}', '[\"python\", \"-m\", \"policy.train\"]', 'running', ?, ?, ?, 10, ?)",
+            (proc.pid, str(run), str(run / "train.log"), time.time()),
+        )
     registry.close()
     restarted = JobRegistry(data_dir)
     ghost = next(j for j in restarted.jobs() if j.name == "ghost")

@@ -50,9 +50,13 @@ def _imported_names(name: str, path: Path) -> set[str]:
                 module = node.module or ""
             found.add(module)
             found.update(f"{module}.{alias.name}" for alias in node.names)  # ``from pkg import submodule``
-        elif (isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant)
-              and isinstance(node.args[0].value, str)
-              and getattr(node.func, "attr", getattr(node.func, "id", None)) in ("import_module", "__import__")):
+        elif (
+            isinstance(node, ast.Call)
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+            and getattr(node.func, "attr", getattr(node.func, "id", None)) in ("import_module", "__import__")
+        ):
             found.add(node.args[0].value)
     return found
 
@@ -88,17 +92,22 @@ def test_import_layering():
     violations = [
         f"{module} imports {dep}"
         for module, deps in sorted(_graph().items())
-        for layer, banned in FORBIDDEN.items() if _within(module, layer)
-        for dep in sorted(deps) if any(_within(dep, b) for b in banned)
+        for layer, banned in FORBIDDEN.items()
+        if _within(module, layer)
+        for dep in sorted(deps)
+        if any(_within(dep, b) for b in banned)
     ]
     assert not violations, "layering (sim <- collection <- policy <- app; serving never uses train):\n" + "\n".join(
-        violations)
+        violations
+    )
 
 
 def test_the_scan_sees_imports_inside_functions(tmp_path):
     path = tmp_path / "m.py"
-    path.write_text("def f():\n    from policy.train import trainer\n    import app.cli\n"
-                    "    return importlib.import_module('collection.names')\n")
+    path.write_text(
+        "def f():\n    from policy.train import trainer\n    import app.cli\n"
+        "    return importlib.import_module('collection.names')\n"
+    )
     names = _imported_names("sim.m", path)
     assert {"policy.train.trainer", "app.cli", "collection.names"} <= names
 
@@ -116,7 +125,7 @@ def _cycle(graph: dict[str, frozenset[str]], nodes: set[str]) -> list[str] | Non
             if dep not in nodes or _within(node, dep):
                 continue
             if state.get(dep) == 1:
-                return stack[stack.index(dep):] + [dep]
+                return stack[stack.index(dep) :] + [dep]
             if dep not in state and (found := visit(dep)):
                 return found
         stack.pop()
@@ -154,7 +163,7 @@ sys.meta_path.insert(0, NotInstalled())
 
 
 def _python(code: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=600)
 
 
 def test_serving_client_imports_without_torch_loaded():

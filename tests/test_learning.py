@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from train_fixtures import subprocess_env, tiny_dataset
 
 from app.rollouts.offline_error import row_errors
 from policy.data.augment import random_shift
 from policy.train.config import RECIPES, TrainConfig
 from sim import action_space as A
 from sim.rotations import matrix_to_rot6d
-from train_fixtures import subprocess_env, tiny_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -30,7 +30,11 @@ def dataset(tmp_path_factory) -> Path:
 def test_recipe_follows_init_and_explicit_values_win():
     scratch = TrainConfig(datasets=("d",), out="o")
     assert (scratch.recipe, scratch.lr, scratch.freeze_embeddings, scratch.image_shift) == (
-        "from-scratch", RECIPES["from-scratch"].lr, True, 4)
+        "from-scratch",
+        RECIPES["from-scratch"].lr,
+        True,
+        4,
+    )
     tune = TrainConfig(datasets=("d",), out="o", init="/some/release")
     assert (tune.recipe, tune.lr, tune.freeze_embeddings, tune.image_shift) == ("fine-tune", 5e-5, False, 0)
     mine = TrainConfig(datasets=("d",), out="o", lr=2e-4, freeze_embeddings=False, image_shift=0)
@@ -47,8 +51,17 @@ def test_frozen_embedding_leaves_the_optimizer_and_keeps_its_values(dataset, tmp
     from policy.params import optimizer_params
     from policy.train.trainer import Trainer
 
-    cfg = TrainConfig(datasets=(str(dataset),), out=str(tmp_path / "run"), preset="debug", steps=2, save_every=10,
-                      batch_size=2, tokenizer_steps=5, mm_ratio=0.0, grad_share_every=0)
+    cfg = TrainConfig(
+        datasets=(str(dataset),),
+        out=str(tmp_path / "run"),
+        preset="debug",
+        steps=2,
+        save_every=10,
+        batch_size=2,
+        tokenizer_steps=5,
+        mm_ratio=0.0,
+        grad_share_every=0,
+    )
     trainer = Trainer(cfg, progress=False)
     try:
         emb = trainer.model.decoder.embed_tokens.weight
@@ -91,6 +104,7 @@ def test_random_shift_moves_content_by_at_most_the_shift():
 def test_action_ce_never_reads_the_text_rows():
     """The action-token CE's softmax runs over the code rows only: text rows cannot change it."""
     from model_fixtures import debug_config, make_batch
+
     from policy.model import WallOSS
     from policy.sequence import SequenceBuilder
 
@@ -127,9 +141,25 @@ def test_row_errors_measure_millimetres_degrees_and_opening():
 def test_learn_loop_smoke_trains_wall_and_act_and_evaluates_both(tmp_path):
     """The benchmark end to end in seconds: 1 demo, a few steps of each policy, held-out rollouts."""
     out = tmp_path / "ll.json"
-    proc = subprocess.run([sys.executable, "benchmarks/learn_loop.py", "--smoke", "--policy", "wall", "act",
-                           "--root", str(tmp_path / "root"), "--json", str(out)], cwd=REPO, env=subprocess_env(),
-                          capture_output=True, text=True, timeout=380)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "benchmarks/learn_loop.py",
+            "--smoke",
+            "--policy",
+            "wall",
+            "act",
+            "--root",
+            str(tmp_path / "root"),
+            "--json",
+            str(out),
+        ],
+        cwd=REPO,
+        env=subprocess_env(),
+        capture_output=True,
+        text=True,
+        timeout=380,
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     report = json.loads(out.read_text())
     for policy in ("wall", "act"):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from model_fixtures import debug_config, fixed_noise, make_batch
+
 from policy.batch import TokenType
 from policy.config import LossConfig, TextConfig, WallOSSConfig
 from policy.errors import PolicyError
@@ -14,8 +14,8 @@ from policy.model import WallOSS
 from policy.model.flow import noisy_actions
 from policy.model.mask import joint_mask
 from policy.params import optimizer_params, param_counts
-from policy.train import OptimConfig, build_optimizer
 from policy.sequence import SequenceBuilder
+from policy.train import OptimConfig, build_optimizer
 
 
 @pytest.fixture(scope="module")
@@ -170,8 +170,9 @@ def test_graph_sampler_bookkeeping_matches_eager_sampling_on_cpu(model, builder,
     other = make_batch(builder, seed=1)  # another prefix length
     assert len({batch.input_ids.shape[1], short.input_ids.shape[1], other.input_ids.shape[1]}) == 3
     for b in (batch, short, short_moved, batch, other):  # the 3rd and 4th reuse (and refill) a step
-        torch.testing.assert_close(sampler.sample(b, 3, noise), model.sample_actions(b, num_steps=3, noise=noise),
-                                   rtol=0, atol=0)
+        torch.testing.assert_close(
+            sampler.sample(b, 3, noise), model.sample_actions(b, num_steps=3, noise=noise), rtol=0, atol=0
+        )
     assert list(sampler.graphs) == [(2, batch.input_ids.shape[1]), (2, other.input_ids.shape[1])]  # LRU kept 2
 
 
@@ -314,7 +315,11 @@ def test_split_attention_equals_one_joint_attention_over_the_sequence(model, bat
     rope_act = model.decoder.rotary_emb(text_positions(batch.flow_position, horizon))
     with torch.no_grad():
         out_vl, out_act, _ = layer(
-            x_vl, x_act, rope_vl, rope_act, vl_mask(batch.attention_mask),
+            x_vl,
+            x_act,
+            rope_vl,
+            rope_act,
+            vl_mask(batch.attention_mask),
             flow_mask(batch.attention_mask, batch.token_types, horizon),
         )
         q1, k1, v1 = _attn_in(layer, x_vl, rope_vl)

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 import torch
+from model_fixtures import debug_config
 from safetensors.torch import load_file, save_file
 from transformers import Qwen2_5_VLConfig, Qwen2_5_VLForConditionalGeneration
 
-from model_fixtures import debug_config
 from policy.config import WallOSSConfig
 from policy.errors import PolicyError
 from policy.model import WallOSS
@@ -18,13 +18,29 @@ from policy.model.hf_loading import is_action_key
 from policy.sequence import SequenceBuilder
 
 TINY_TEXT = dict(
-    hidden_size=64, num_hidden_layers=2, num_attention_heads=4, num_key_value_heads=2, intermediate_size=96,
-    vocab_size=151936, rope_theta=1_000_000.0, rope_scaling={"type": "mrope", "mrope_section": [2, 3, 3]},
-    rms_norm_eps=1e-6, tie_word_embeddings=True,
+    hidden_size=64,
+    num_hidden_layers=2,
+    num_attention_heads=4,
+    num_key_value_heads=2,
+    intermediate_size=96,
+    vocab_size=151936,
+    rope_theta=1_000_000.0,
+    rope_scaling={"type": "mrope", "mrope_section": [2, 3, 3]},
+    rms_norm_eps=1e-6,
+    tie_word_embeddings=True,
 )
 TINY_VISION = dict(
-    depth=2, hidden_size=32, intermediate_size=48, num_heads=2, out_hidden_size=64, fullatt_block_indexes=[1],
-    window_size=112, patch_size=14, spatial_merge_size=2, temporal_patch_size=2, tokens_per_second=2,
+    depth=2,
+    hidden_size=32,
+    intermediate_size=48,
+    num_heads=2,
+    out_hidden_size=64,
+    fullatt_block_indexes=[1],
+    window_size=112,
+    patch_size=14,
+    spatial_merge_size=2,
+    temporal_patch_size=2,
+    tokens_per_second=2,
 )
 
 
@@ -104,7 +120,9 @@ def test_vl_logits_match_transformers(wall, hf_model, with_image):
 
 def test_positions_match_transformers_rope_index(wall, hf_model):
     batch = _prompt(SequenceBuilder(wall.config), with_image=True)
-    positions, _ = hf_model.model.get_rope_index(batch.input_ids, batch.image_grid_thw, None, batch.attention_mask.long())
+    positions, _ = hf_model.model.get_rope_index(
+        batch.input_ids, batch.image_grid_thw, None, batch.attention_mask.long()
+    )
     assert torch.equal(positions, batch.position_ids)
 
 

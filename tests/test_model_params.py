@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import torch
-
 from model_fixtures import debug_config
+
 from policy.model import WallOSS
 from policy.params import optimizer_params, param_groups
 from policy.train import build_optimizer

@@ -49,8 +49,19 @@ def test_clone_expert_is_independent_closures_included():
 
 @pytest.mark.parametrize("smooth,latency", [(True, 0.1), (False, 0.0)])
 def test_expert_oracle_matches_the_expert_and_rejects_nothing(smooth, latency):
-    report = evaluate(EvalConfig(checkpoint=None, tasks=(TASK,), episodes=1, seed=4, image_size=SIZE, workers=0,
-                                 smooth=smooth, latency_s=latency, oracle="expert"))
+    report = evaluate(
+        EvalConfig(
+            checkpoint=None,
+            tasks=(TASK,),
+            episodes=1,
+            seed=4,
+            image_size=SIZE,
+            workers=0,
+            smooth=smooth,
+            latency_s=latency,
+            oracle="expert",
+        )
+    )
     t = report["tasks"][TASK]
     assert t["reference_progress"] == expert_progress(TASK, "aloha", 4, 30) == 100.0
     assert t["progress"] >= 0.95 * t["reference_progress"]
@@ -62,8 +73,18 @@ def test_replay_oracle_reproduces_a_recorded_demo(tmp_path):
     from collection import record_demos
 
     demos = record_demos(TASK, "aloha", 1, tmp_path, seed=11, image_size=SIZE, progress=False, vcodec="h264")
-    report = evaluate(EvalConfig(checkpoint=None, tasks=(), episodes=1, image_size=SIZE, workers=0, latency_s=0.1,
-                                 oracle="replay", dataset=demos["dataset"]))
+    report = evaluate(
+        EvalConfig(
+            checkpoint=None,
+            tasks=(),
+            episodes=1,
+            image_size=SIZE,
+            workers=0,
+            latency_s=0.1,
+            oracle="replay",
+            dataset=demos["dataset"],
+        )
+    )
     t = report["tasks"][TASK]
     ep = t["episodes"][0]
     assert ep["seed"] == 11 and ep["reference_progress"] == demos["mean_progress"] == 100.0

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from rollout_fixtures import write_debug_run
 from scipy.spatial.transform import Rotation
 
 import sim
@@ -15,7 +16,6 @@ from app.rollouts.eval import EvalConfig, check_report, evaluate, format_table, 
 from app.rollouts.policy_worker import PolicyWorker, ThreadPolicy
 from policy.errors import PolicyError
 from policy.inference import InferenceConfig, load_policy, resolve_checkpoint
-from rollout_fixtures import write_debug_run
 from sim import action_space as A
 from sim.chunk_executor import ChunkExecutor, ExecutorLimits
 from sim.safety import Fault, check_chunk, check_targets, chunk_targets, hold_target, limits_for
@@ -27,8 +27,10 @@ TASK, FPS, SIZE = "block_sorting", 30, (48, 48)
 
 
 def _pose(dx: float = 0.0, yaw: float = 0.0):
-    return {"left": (np.array([0.3 + dx, 0.2, 0.2]), Rotation.from_euler("z", yaw).as_matrix()),
-            "right": (np.array([0.3, -0.2, 0.2]), Rotation.from_euler("x", 0.4).as_matrix())}
+    return {
+        "left": (np.array([0.3 + dx, 0.2, 0.2]), Rotation.from_euler("z", yaw).as_matrix()),
+        "right": (np.array([0.3, -0.2, 0.2]), Rotation.from_euler("x", 0.4).as_matrix()),
+    }
 
 
 def _chunk(shift: float, turn: float, grip: float, base: float, rows: int = 30) -> np.ndarray:
@@ -36,8 +38,10 @@ def _chunk(shift: float, turn: float, grip: float, base: float, rows: int = 30) 
     for arm in A.ARMS:
         pos, rot, g = A.ARM_SLICES[arm]
         c[:, pos] = np.linspace(0.0, shift, rows)[:, None] * np.array([1.0, -0.5, 0.3])
-        c[:, rot] = [A.matrix_to_rot6d(Rotation.from_rotvec([0.2 * turn * k / rows, 0, turn * k / rows]).as_matrix())
-                     for k in range(rows)]
+        c[:, rot] = [
+            A.matrix_to_rot6d(Rotation.from_rotvec([0.2 * turn * k / rows, 0, turn * k / rows]).as_matrix())
+            for k in range(rows)
+        ]
         c[:, g] = grip
     c[:, A.BASE_VEL] = [base, -base / 2, 2 * base]
     c[:, A.LIFT] = 0.05
@@ -51,8 +55,11 @@ def _execute(smooth: bool) -> list[A.WholeBodyTarget]:
     start = _pose()
     ex.reset(A.WholeBodyTarget({a: A.EETarget(*start[a], 1.0) for a in A.ARMS}, np.zeros(3), 0.0, np.zeros(2)))
     out = []
-    plan = [(_pose(), _chunk(0.08, 0.5, 0.2, 0.3), 0, 12), (_pose(0.03, 0.2), _chunk(-0.08, -0.6, 0.9, -0.3), 4, 14),
-            (_pose(-0.02, -0.1), _chunk(0.05, 0.3, 0.0, 0.0), 6, 40)]
+    plan = [
+        (_pose(), _chunk(0.08, 0.5, 0.2, 0.3), 0, 12),
+        (_pose(0.03, 0.2), _chunk(-0.08, -0.6, 0.9, -0.3), 4, 14),
+        (_pose(-0.02, -0.1), _chunk(0.05, 0.3, 0.0, 0.0), 6, 40),
+    ]
     for pose, chunk, skip, ticks in plan:
         ex.set_chunk(chunk_targets(chunk, pose, mask), skip)
         out += [ex.step() for _ in range(ticks)]
@@ -63,8 +70,12 @@ def _derivatives(targets: list[A.WholeBodyTarget]) -> dict[str, tuple[np.ndarray
     """Finite-difference velocity and acceleration of every smoothed quantity of the executed trajectory."""
     pos = np.array([[t.arms[a].pos for a in A.ARMS] for t in targets])  # (T, 2, 3)
     rots = [[t.arms[a].rot for a in A.ARMS] for t in targets]
-    omega = np.array([[Rotation.from_matrix(rots[k + 1][i] @ rots[k][i].T).as_rotvec() * FPS for i in range(2)]
-                      for k in range(len(rots) - 1)])  # (T-1, 2, 3) spatial angular velocity
+    omega = np.array(
+        [
+            [Rotation.from_matrix(rots[k + 1][i] @ rots[k][i].T).as_rotvec() * FPS for i in range(2)]
+            for k in range(len(rots) - 1)
+        ]
+    )  # (T-1, 2, 3) spatial angular velocity
     grip = np.array([[t.arms[a].gripper for a in A.ARMS] for t in targets])
     lift = np.array([[t.lift] for t in targets])
     base = np.array([t.base_vel for t in targets])
@@ -73,8 +84,14 @@ def _derivatives(targets: list[A.WholeBodyTarget]) -> dict[str, tuple[np.ndarray
         v = np.diff(x, axis=0) * FPS
         return v, np.diff(v, axis=0) * FPS
 
-    return {"position": va(pos), "rotation": (omega, np.diff(omega, axis=0) * FPS), "gripper": va(grip),
-            "lift": va(lift), "base_linear": (base[:, :2], va(base[:, :2])[0]), "base_angular": (base[:, 2:], va(base[:, 2:])[0])}
+    return {
+        "position": va(pos),
+        "rotation": (omega, np.diff(omega, axis=0) * FPS),
+        "gripper": va(grip),
+        "lift": va(lift),
+        "base_linear": (base[:, :2], va(base[:, :2])[0]),
+        "base_angular": (base[:, 2:], va(base[:, 2:])[0]),
+    }
 
 
 def test_ruckig_seams_stay_within_limits():
@@ -85,7 +102,9 @@ def test_ruckig_seams_stay_within_limits():
         lim = getattr(limits, name)
         norm = np.abs(v).max()
         assert norm <= lim.velocity * 1.01, f"{name} velocity {norm:.3f} > {lim.velocity}"
-        assert np.abs(a).max() <= lim.acceleration * 1.05, f"{name} acceleration {np.abs(a).max():.3f} > {lim.acceleration}"
+        assert np.abs(a).max() <= lim.acceleration * 1.05, (
+            f"{name} acceleration {np.abs(a).max():.3f} > {lim.acceleration}"
+        )
         rv, ra = raw[name]
         violations += int(np.abs(ra).max() > lim.acceleration * 1.05)
     assert violations >= 3  # the same chunks executed raw jump at the seams: the check can fail
@@ -164,8 +183,12 @@ def policy(run_dir):
 
 
 def _obs(env):
-    return {"images": {c: env.render(c) for c in env.robot.cameras}, "state": env.state(),
-            "instruction": env.instruction.goal, "dof_mask": env.robot.dof_mask}
+    return {
+        "images": {c: env.render(c) for c in env.robot.cameras},
+        "state": env.state(),
+        "instruction": env.instruction.goal,
+        "dof_mask": env.robot.dof_mask,
+    }
 
 
 def test_load_policy_resolves_run_dir_and_rejects_bad_paths(run_dir, policy, tmp_path):
@@ -259,8 +282,9 @@ def test_worker_death_holds_the_robot_and_reports_it(run_dir, env):
 
 
 def test_eval_json_schema_and_table(run_dir, tmp_path):
-    cfg = EvalConfig(checkpoint=str(run_dir), tasks=(TASK,), episodes=2, image_size=SIZE, max_steps=15,
-                     workers=0, latency_s=0.1)
+    cfg = EvalConfig(
+        checkpoint=str(run_dir), tasks=(TASK,), episodes=2, image_size=SIZE, max_steps=15, workers=0, latency_s=0.1
+    )
     report = evaluate(cfg)
     check_report(report)
     eps = report["tasks"][TASK]["episodes"]
@@ -306,8 +330,9 @@ def test_cuda_graph_matches_plain_path(run_dir, env):
     graphed = load_policy(run_dir, InferenceConfig(device="cuda", dtype="float32", cuda_graph="on", fused="off"))
     noise = np.random.default_rng(1).normal(size=(32, 26)).astype(np.float32)
     for _ in range(2):  # second call replays the captured graph
-        np.testing.assert_allclose(graphed.infer(obs, noise=noise)["actions"], plain.infer(obs, noise=noise)["actions"],
-                                   atol=1e-4)
+        np.testing.assert_allclose(
+            graphed.infer(obs, noise=noise)["actions"], plain.infer(obs, noise=noise)["actions"], atol=1e-4
+        )
 
 
 @cuda
@@ -316,8 +341,9 @@ def test_fused_kernels_match_plain_path(run_dir, env):
     plain = load_policy(run_dir, InferenceConfig(device="cuda", dtype="float32", cuda_graph="off", fused="off"))
     fused = load_policy(run_dir, InferenceConfig(device="cuda", dtype="float32", cuda_graph="off", fused="on"))
     noise = np.random.default_rng(2).normal(size=(32, 26)).astype(np.float32)
-    np.testing.assert_allclose(fused.infer(obs, noise=noise)["actions"], plain.infer(obs, noise=noise)["actions"],
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        fused.infer(obs, noise=noise)["actions"], plain.infer(obs, noise=noise)["actions"], atol=1e-4
+    )
 
 
 def test_ask_answer_groundings_are_drawn_at_camera_scale():

@@ -4,17 +4,22 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rollout_fixtures import write_debug_run
 
 import sim
 from policy.errors import PolicyError
 from policy.inference import load_policy
 from policy.serving import PolicyClient, ServerThread, packb, unpackb
-from rollout_fixtures import write_debug_run
 
 
 def test_codec_round_trip_keeps_dtype_and_shape():
-    msg = {"a": np.arange(12, dtype=np.float32).reshape(3, 4), "b": np.array([True, False]),
-           "nested": {"c": [np.uint8(7), np.zeros((0, 3), np.int64)]}, "s": "text", "x": 1.5}
+    msg = {
+        "a": np.arange(12, dtype=np.float32).reshape(3, 4),
+        "b": np.array([True, False]),
+        "nested": {"c": [np.uint8(7), np.zeros((0, 3), np.int64)]},
+        "s": "text",
+        "x": 1.5,
+    }
     out = unpackb(packb(msg))
     assert out["a"].dtype == np.float32 and out["a"].shape == (3, 4)
     np.testing.assert_array_equal(out["a"], msg["a"])
@@ -34,8 +39,12 @@ def served(tmp_path_factory):
     env = sim.make_env("aloha", "block_sorting", seed=0, fps=30, image_size=(48, 48))
     run = write_debug_run(tmp_path_factory.mktemp("run"), env.robot.dof_mask)
     policy = load_policy(run)
-    obs = {"images": {c: env.render(c) for c in env.robot.cameras}, "state": env.state(),
-           "instruction": env.instruction.goal, "dof_mask": env.robot.dof_mask}
+    obs = {
+        "images": {c: env.render(c) for c in env.robot.cameras},
+        "state": env.state(),
+        "instruction": env.instruction.goal,
+        "dof_mask": env.robot.dof_mask,
+    }
     env.close()
     server = ServerThread(policy)
     yield server, policy, obs

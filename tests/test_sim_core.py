@@ -74,7 +74,9 @@ def _hold(env) -> A.WholeBodyTarget:
     cur = env.controller.current_pose()
     return A.WholeBodyTarget(
         arms={a: A.EETarget(cur[a][0], cur[a][1], env.view.gripper_opening(a)) for a in A.ARMS},
-        base_vel=np.zeros(3), lift=env.view.lift_height(), head=env.view.head_angles(),
+        base_vel=np.zeros(3),
+        lift=env.view.lift_height(),
+        head=env.view.head_angles(),
     )
 
 
@@ -167,9 +169,17 @@ def test_action_target_round_trip_with_real_ee_poses(env):
     cur = env.controller.current_pose()
     rng = np.random.default_rng(1)
     target = A.WholeBodyTarget(
-        arms={a: A.EETarget(cur[a][0] + rng.normal(scale=0.05, size=3),
-                            axis_angle_to_matrix(rng.normal(size=3), 0.4) @ cur[a][1], 0.3) for a in A.ARMS},
-        base_vel=np.array([0.1, -0.05, 0.2]), lift=0.1, head=np.array([0.2, -0.1]),
+        arms={
+            a: A.EETarget(
+                cur[a][0] + rng.normal(scale=0.05, size=3),
+                axis_angle_to_matrix(rng.normal(size=3), 0.4) @ cur[a][1],
+                0.3,
+            )
+            for a in A.ARMS
+        },
+        base_vel=np.array([0.1, -0.05, 0.2]),
+        lift=0.1,
+        head=np.array([0.2, -0.1]),
     )
     action = A.target_to_action(target, cur, env.robot.dof_mask)
     back = A.action_to_target(action, cur)

@@ -12,12 +12,12 @@ import time
 from pathlib import Path
 
 import pytest
+from train_fixtures import DATASET, copy_dataset, subprocess_env, tiny_dataset
 
 from app.cli.jobs import add_jobs_parser
 from app.errors import AppError
 from app.jobs import DB_FILE, JobRegistry, TrainJobSpec
 from app.jobs.eval_curve import EVAL_CURVE, new_eval_curve, read_eval_curve, record_eval_result, write_eval_curve
-from train_fixtures import DATASET, copy_dataset, subprocess_env, tiny_dataset
 
 SLEEPER = [sys.executable, "-c", "import time; time.sleep(300)"]  # stands in for a running trainer
 
@@ -46,9 +46,24 @@ def _report(progress: float, success: bool, episodes: int = 2) -> dict:
     """A finished evaluation report, built by the same summarise() the eval process uses."""
     from app.rollouts.eval import EvalConfig, summarise
 
-    results = [{"task": "block_sorting", "robot": "aloha", "seed": i, "steps": 10, "progress": progress,
-                "success": success, "rubric": [], "latency_s": {"median": 0.1}, "faults": [], "chunks": [],
-                "executed_chunks": 3, "clipped_chunks": 0, "rejected_chunks": 0} for i in range(episodes)]
+    results = [
+        {
+            "task": "block_sorting",
+            "robot": "aloha",
+            "seed": i,
+            "steps": 10,
+            "progress": progress,
+            "success": success,
+            "rubric": [],
+            "latency_s": {"median": 0.1},
+            "faults": [],
+            "chunks": [],
+            "executed_chunks": 3,
+            "clipped_chunks": 0,
+            "rejected_chunks": 0,
+        }
+        for i in range(episodes)
+    ]
     report = summarise(results, EvalConfig(checkpoint="c", tasks=("block_sorting",), episodes=episodes))
     return {**report, "checkpoint": "c", "step": 2, "seconds": 1.5}
 
@@ -62,25 +77,37 @@ def _insert_job(data_dir: Path, name: str, spec: TrainJobSpec, pid: int, argv: l
         cur = db.execute(
             "INSERT INTO jobs (name, config, argv, status, pid, run_dir, log_path, total_steps, created, started) "
             "VALUES (?, ?, ?, 'running', ?, ?, ?, 10, ?, ?)",
-            (name, json.dumps(config), json.dumps(argv), pid, str(run), str(run / "train.log"), time.time(),
-             time.time() - 120))
+            (
+                name,
+                json.dumps(config),
+                json.dumps(argv),
+                pid,
+                str(run),
+                str(run / "train.log"),
+                time.time(),
+                time.time() - 120,
+            ),
+        )
     write_eval_curve(run, new_eval_curve(config))
     return int(cur.lastrowid), run
 
 
-@pytest.mark.parametrize("kw, message", [
-    (dict(policy="diffusion"), "unknown policy 'diffusion'; choices: wall-oss, act"),
-    (dict(eval_task="juggling"), r"unknown evaluation task 'juggling'; tasks: .*block_sorting, "),
-    (dict(eval_task="block_sorting", eval_episodes=0), "held-out episodes must be between 1 and 100, got 0"),
-    (dict(eval_task="block_sorting", eval_episodes=2.5), "held-out episodes must be a whole number, got 2.5"),
-    (dict(eval_task="block_sorting", eval_every_minutes=-1), "evaluation interval must be between 0 and 10,080"),
-    (dict(policy="act", init="runs/a"), r"ACT trains from scratch .*set Init checkpoint to \(none\)"),
-    (dict(policy="act", strategy="flow-only"), "strategy, action tokenizer and flow loss are Wall-OSS options"),
-    (dict(policy="act", minutes=0.0), "time budget must be between 0.01 and 10,080 minutes, got 0"),
-    (dict(policy="act", save_every_minutes=-2.0), r"save every \(minutes\) must be between 0.01"),
-    (dict(policy="act", batch_size=5000), "batch size must be between 1 and 1,024"),
-    (dict(minutes=5.0), "a time budget and save-every-minutes are ACT options"),
-])
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        (dict(policy="diffusion"), "unknown policy 'diffusion'; choices: wall-oss, act"),
+        (dict(eval_task="juggling"), r"unknown evaluation task 'juggling'; tasks: .*block_sorting, "),
+        (dict(eval_task="block_sorting", eval_episodes=0), "held-out episodes must be between 1 and 100, got 0"),
+        (dict(eval_task="block_sorting", eval_episodes=2.5), "held-out episodes must be a whole number, got 2.5"),
+        (dict(eval_task="block_sorting", eval_every_minutes=-1), "evaluation interval must be between 0 and 10,080"),
+        (dict(policy="act", init="runs/a"), r"ACT trains from scratch .*set Init checkpoint to \(none\)"),
+        (dict(policy="act", strategy="flow-only"), "strategy, action tokenizer and flow loss are Wall-OSS options"),
+        (dict(policy="act", minutes=0.0), "time budget must be between 0.01 and 10,080 minutes, got 0"),
+        (dict(policy="act", save_every_minutes=-2.0), r"save every \(minutes\) must be between 0.01"),
+        (dict(policy="act", batch_size=5000), "batch size must be between 1 and 1,024"),
+        (dict(minutes=5.0), "a time budget and save-every-minutes are ACT options"),
+    ],
+)
 def test_bad_inputs_are_refused_clearly(kw, message):
     with pytest.raises(AppError, match=message):
         TrainJobSpec(datasets=("d",), **kw)
@@ -92,14 +119,16 @@ def test_launch_checks_the_eval_task_against_the_datasets_robot(tmp_path):
     registry = JobRegistry(tmp_path)
     with pytest.raises(AppError, match="'earphone_sorting' does not support robot 'aloha' .*it supports mobile_aloha"):
         registry.launch(TrainJobSpec(datasets=(DATASET,), name="e", eval_task="earphone_sorting"))
-    with pytest.raises(AppError, match="datasets recorded on one robot; these are aloha_block_sorting: aloha, "
-                                       "mobile_set: mobile_aloha"):
+    with pytest.raises(
+        AppError, match="datasets recorded on one robot; these are aloha_block_sorting: aloha, mobile_set: mobile_aloha"
+    ):
         registry.launch(TrainJobSpec(datasets=(DATASET, "mobile_set"), name="e", eval_task="block_sorting"))
     with pytest.raises(AppError, match="dataset 'absent' has no meta/info.json"):
         registry.launch(TrainJobSpec(datasets=("absent",), name="e", eval_task="block_sorting"))
     assert registry.jobs() == [] and not (tmp_path / "runs" / "e").exists()  # nothing half-launched
-    args = TrainJobSpec(datasets=(DATASET,), policy="act", steps=7, minutes=2.5, save_every_minutes=0.5,
-                        lr=3e-4).trainer_args(tmp_path, tmp_path / "runs" / "r")
+    args = TrainJobSpec(
+        datasets=(DATASET,), policy="act", steps=7, minutes=2.5, save_every_minutes=0.5, lr=3e-4
+    ).trainer_args(tmp_path, tmp_path / "runs" / "r")
     assert args[args.index("--steps") + 1] == "7" and args[args.index("--minutes") + 1] == "2.5"
     assert args[args.index("--save-every-minutes") + 1] == "0.5" and "--preset" not in args
     registry.close()
@@ -126,9 +155,17 @@ def test_eval_curve_from_reports_failures_and_reattach(tmp_path, monkeypatch):
         out.parent.mkdir()
         out.write_text(json.dumps(_report(progress=40.0, success=True)))
         curve = read_eval_curve(run)
-        curve["pending"] = {"checkpoint": ckpt.name, "step": 2, "minutes": 1.0, "task": "block_sorting",
-                            "out": str(out), "log": str(out.with_suffix(".log")), "started": time.time(),
-                            "pid": done.pid, "argv": ["python", "-m", "app.cli", "eval"]}
+        curve["pending"] = {
+            "checkpoint": ckpt.name,
+            "step": 2,
+            "minutes": 1.0,
+            "task": "block_sorting",
+            "out": str(out),
+            "log": str(out.with_suffix(".log")),
+            "started": time.time(),
+            "pid": done.pid,
+            "argv": ["python", "-m", "app.cli", "eval"],
+        }
         write_eval_curve(run, curve)
 
         registry = JobRegistry(tmp_path)
@@ -155,8 +192,11 @@ def test_eval_curve_from_reports_failures_and_reattach(tmp_path, monkeypatch):
         restarted.poll_evals()
         pending = restarted.eval_curve(job_id)["pending"]
         assert pending["checkpoint"] == "step_000004" and pending["step"] == 4
-        _wait(lambda: (restarted.poll_evals(), restarted.eval_curve(job_id)["pending"] is None)[1], 90,
-              "the evaluation of the fake checkpoint to fail")
+        _wait(
+            lambda: (restarted.poll_evals(), restarted.eval_curve(job_id)["pending"] is None)[1],
+            90,
+            "the evaluation of the fake checkpoint to fail",
+        )
         curve = restarted.eval_curve(job_id)
         [error] = curve["errors"]
         assert error["checkpoint"] == "step_000004" and "exited with code" in error["error"]
@@ -183,9 +223,17 @@ def test_cancelling_a_job_stops_its_evaluation(tmp_path):
         spec = TrainJobSpec(datasets=(DATASET,), eval_task="block_sorting", eval_episodes=2)
         job_id, run = _insert_job(tmp_path, "cancel", spec, trainer.pid, SLEEPER)
         curve = read_eval_curve(run)
-        curve["pending"] = {"checkpoint": "step_000002", "step": 2, "minutes": 0.5, "task": "block_sorting",
-                            "out": str(run / "evals" / "x.json"), "log": str(run / "evals" / "x.log"),
-                            "started": time.time(), "pid": evaluation.pid, "argv": SLEEPER}
+        curve["pending"] = {
+            "checkpoint": "step_000002",
+            "step": 2,
+            "minutes": 0.5,
+            "task": "block_sorting",
+            "out": str(run / "evals" / "x.json"),
+            "log": str(run / "evals" / "x.log"),
+            "started": time.time(),
+            "pid": evaluation.pid,
+            "argv": SLEEPER,
+        }
         write_eval_curve(run, curve)
         registry = JobRegistry(tmp_path)
         registry.poll_evals()
@@ -206,14 +254,25 @@ def test_cancelling_a_job_stops_its_evaluation(tmp_path):
 def test_record_eval_result_keeps_bad_reports_as_errors(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
-    write_eval_curve(run, new_eval_curve({"eval_task": "block_sorting", "eval_robot": "aloha", "eval_episodes": 3,
-                                          "eval_every_minutes": 1.0}))
+    write_eval_curve(
+        run,
+        new_eval_curve(
+            {"eval_task": "block_sorting", "eval_robot": "aloha", "eval_episodes": 3, "eval_every_minutes": 1.0}
+        ),
+    )
     out = run / "evals" / "step_000005.json"
     out.parent.mkdir()
     out.write_text(json.dumps({"format": "something else"}))
     out.with_suffix(".log").write_text("loading\nPolicyError: the observation lacks camera head\n")
-    pending = {"checkpoint": "step_000005", "step": 5, "minutes": 2.0, "task": "block_sorting", "out": str(out),
-               "log": str(out.with_suffix(".log")), "started": time.time()}
+    pending = {
+        "checkpoint": "step_000005",
+        "step": 5,
+        "minutes": 2.0,
+        "task": "block_sorting",
+        "out": str(out),
+        "log": str(out.with_suffix(".log")),
+        "started": time.time(),
+    }
     curve = record_eval_result(run, pending, exit_code=0)
     assert curve["points"] == [] and "not an evaluation report" in curve["errors"][0]["error"]
     curve = record_eval_result(run, {**pending, "checkpoint": "step_000006", "step": 6}, exit_code=1)
@@ -257,7 +316,12 @@ def test_act_job_trains_evaluates_and_reattaches(tmp_path_factory, monkeypatch, 
     panel.name.value, panel.steps.value, panel.batch.value, panel.eval_every.value = "act", 2, 2, 0
     panel.eval_episodes.value = 1
     spec = panel.spec()
-    assert (spec.policy, spec.eval_task, spec.eval_episodes, spec.save_every_minutes) == ("act", "block_sorting", 1, 5.0)
+    assert (spec.policy, spec.eval_task, spec.eval_episodes, spec.save_every_minutes) == (
+        "act",
+        "block_sorting",
+        1,
+        5.0,
+    )
     import dataclasses
 
     job = registry.launch(dataclasses.replace(spec, eval_max_steps=10))  # a short held-out episode keeps this fast

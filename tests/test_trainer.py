@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from train_fixtures import subprocess_env, tiny_dataset
 
 from policy.errors import PolicyError
 from policy.train import resume_state as ckpt
@@ -20,7 +21,6 @@ from policy.train.config import TrainConfig
 from policy.train.grad_share import gradient_shares, term_weights, vl_expert_params
 from policy.train.metrics import MetricsWriter, read_metrics, truncate_after
 from policy.train.trainer import train
-from train_fixtures import subprocess_env, tiny_dataset
 
 REPO = Path(__file__).resolve().parent.parent
 # Issue #5's bar. Measured on the 2-core CI machine (lr 1e-2, batch 4, cosine over the run):
@@ -85,8 +85,23 @@ def test_cli_maps_ablation_switches(tmp_path):
     import argparse
 
     parser = add_train_arguments(argparse.ArgumentParser())
-    args = parser.parse_args(["--dataset", "a", "--dataset", "b", "--out", str(tmp_path), "--flow-only",
-                              "--tokenizer", "fast", "--loss", "velocity", "--lr", "3e-4"])
+    args = parser.parse_args(
+        [
+            "--dataset",
+            "a",
+            "--dataset",
+            "b",
+            "--out",
+            str(tmp_path),
+            "--flow-only",
+            "--tokenizer",
+            "fast",
+            "--loss",
+            "velocity",
+            "--lr",
+            "3e-4",
+        ]
+    )
     config, given = config_from_args(args)
     assert config.datasets == ("a", "b") and config.flow_only and not config.stop_gradient
     assert (config.tokenizer, config.loss, config.lr, config.strategy) == ("fast", "velocity", 3e-4, "flow-only")
@@ -141,10 +156,11 @@ def test_rng_state_round_trips_through_safetensors_and_json(tmp_path):
 
 def test_gradient_shares_follow_the_ablations():
     """Shares sum to 1; stop-gradient gives flow share 0 on the VL expert, flow-only gives act-CE 0."""
+    from model_fixtures import make_batch
+
     from policy import WallOSSConfig
     from policy.model import WallOSS
     from policy.sequence import SequenceBuilder
-    from model_fixtures import make_batch
 
     torch.manual_seed(0)
     config = WallOSSConfig.preset("debug")
@@ -161,7 +177,9 @@ def test_gradient_shares_follow_the_ablations():
         cfg = config.replace(loss=config.loss.__class__(**{**config.loss.__dict__, field: True}))
         model.config = cfg
         shares = gradient_shares(model.compute_loss(batch), term_weights(cfg.loss), vl_expert_params(model))
-        assert shares[zero] == 0.0 and sum(shares[f"grad_share_{t}"] for t in ("flow", "act_ce", "mm_ce")) == pytest.approx(1.0)
+        assert shares[zero] == 0.0 and sum(
+            shares[f"grad_share_{t}"] for t in ("flow", "act_ce", "mm_ce")
+        ) == pytest.approx(1.0)
 
 
 # -- training runs --------------------------------------------------------------------------------
@@ -200,8 +218,16 @@ def test_overfit_debug_preset_drops_flow_loss(six_frames, tmp_path, one_thread):
     from policy.train.trainer import Trainer
 
     out = tmp_path / "overfit"
-    config = TrainConfig(datasets=(str(six_frames),), out=str(out), steps=OVERFIT_STEPS, save_every=1000,
-                         lr=OVERFIT_LR, warmup_steps=5, image_shift=0, **{**FAST, "batch_size": 4})
+    config = TrainConfig(
+        datasets=(str(six_frames),),
+        out=str(out),
+        steps=OVERFIT_STEPS,
+        save_every=1000,
+        lr=OVERFIT_LR,
+        warmup_steps=5,
+        image_shift=0,
+        **{**FAST, "batch_size": 4},
+    )
     trainer = Trainer(config, progress=False)
     try:
         before = _memorisation_loss(trainer)
@@ -220,13 +246,22 @@ def test_overfit_debug_preset_drops_flow_loss(six_frames, tmp_path, one_thread):
 def test_resume_after_kill9_reproduces_losses_then_infers(dataset, tmp_path, one_thread):
     steps = 6
     ref = tmp_path / "ref"
-    train(TrainConfig(datasets=(str(dataset),), out=str(ref), steps=steps, save_every=2,
-                      **{**FAST, "grad_share_every": 3}), progress=False)
+    train(
+        TrainConfig(
+            datasets=(str(dataset),), out=str(ref), steps=steps, save_every=2, **{**FAST, "grad_share_every": 3}
+        ),
+        progress=False,
+    )
     expected = read_metrics(ref / "metrics.jsonl")
 
     run = tmp_path / "killed"
-    proc = subprocess.Popen(_cli(*_args(dataset, run, steps, 2, grad_share_every=3)), cwd=REPO, env=subprocess_env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        _cli(*_args(dataset, run, steps, 2, grad_share_every=3)),
+        cwd=REPO,
+        env=subprocess_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         deadline = time.monotonic() + 200
         while not (run / ckpt.CHECKPOINTS / "step_000002").is_dir():
@@ -241,13 +276,16 @@ def test_resume_after_kill9_reproduces_losses_then_infers(dataset, tmp_path, one
     resumed_from = ckpt.latest_checkpoint(run)
     assert resumed_from is not None and int(resumed_from.name.split("_")[1]) < steps
 
-    summary = train(TrainConfig.from_dict({**ckpt.open_checkpoint(resumed_from).meta["train_config"]}),
-                    resume=True, given={"out": str(run)}, progress=False)
+    summary = train(
+        TrainConfig.from_dict({**ckpt.open_checkpoint(resumed_from).meta["train_config"]}),
+        resume=True,
+        given={"out": str(run)},
+        progress=False,
+    )
     got = read_metrics(run / "metrics.jsonl")
     assert [r["step"] for r in got] == list(range(1, steps + 1))
     for key in ("loss", "flow", "act_ce", "grad_norm", "lr"):
-        np.testing.assert_allclose([r[key] for r in got], [r[key] for r in expected], rtol=1e-5, atol=1e-7,
-                                   err_msg=key)
+        np.testing.assert_allclose([r[key] for r in got], [r[key] for r in expected], rtol=1e-5, atol=1e-7, err_msg=key)
     assert got[2]["grad_share_flow"] == pytest.approx(expected[2]["grad_share_flow"], rel=1e-4)
     assert json.loads((run / "status.json").read_text())["state"] == "done"
 
@@ -287,8 +325,9 @@ def test_resume_after_kill9_reproduces_losses_then_infers(dataset, tmp_path, one
     with pytest.raises(PolicyError, match="camera 'head' sends 64x64 images; the policy was trained on 32x32"):
         policy.infer({"images": {**imgs, "head": np.zeros((64, 64, 3), np.uint8)}, "state": state, "instruction": "x"})
     with pytest.raises(PolicyError, match=r"lacks cameras \['left_wrist'\]"):
-        policy.infer({"images": {c: i for c, i in imgs.items() if c != "left_wrist"}, "state": state,
-                      "instruction": "x"})
+        policy.infer(
+            {"images": {c: i for c, i in imgs.items() if c != "left_wrist"}, "state": state, "instruction": "x"}
+        )
 
 
 def test_fresh_run_refuses_existing_run_dir(dataset, tmp_path):
@@ -305,8 +344,15 @@ def test_fresh_run_refuses_existing_run_dir(dataset, tmp_path):
 def test_torchrun_two_processes_cpu(dataset, tmp_path):
     run = tmp_path / "ddp"
     torchrun = Path(sys.executable).with_name("torchrun")
-    cmd = [str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "policy.train",
-           *_args(dataset, run, 2, 2, batch_size=1), "--no-progress"]
+    cmd = [
+        str(torchrun),
+        "--standalone",
+        "--nproc_per_node=2",
+        "-m",
+        "policy.train",
+        *_args(dataset, run, 2, 2, batch_size=1),
+        "--no-progress",
+    ]
     result = subprocess.run(cmd, cwd=REPO, env=subprocess_env(), capture_output=True, text=True, timeout=280)
     assert result.returncode == 0, result.stderr[-3000:]
     final = ckpt.latest_checkpoint(run)

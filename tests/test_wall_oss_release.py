@@ -7,10 +7,18 @@ import json
 import pytest
 import torch
 import torch.nn.functional as F
+from model_fixtures import (
+    FIXTURE_TOKEN,
+    FIXTURE_TOKEN_ID,
+    PREPROCESSOR_CONFIG,
+    TINY_RELEASE,
+    debug_config,
+    release_tensors,
+    write_release,
+    write_release_tokenizer,
+)
 from safetensors.torch import load_file
 
-from model_fixtures import (FIXTURE_TOKEN, FIXTURE_TOKEN_ID, PREPROCESSOR_CONFIG, TINY_RELEASE, debug_config,
-                            release_tensors, write_release, write_release_tokenizer)
 from policy.config import WallOSSConfig
 from policy.errors import PolicyError
 from policy.model import WallOSS
@@ -29,9 +37,20 @@ def released_total() -> int:
     head: w1 (52 -> 1024), w2 (2048 -> 1024), w3 (1024 -> 1024), action_proj_back (1024 -> 26).
     """
     vit, vit_mlp, depth, merged = 1280, 3420, 32, 1280 * 4
-    vision = vit * 3 * 2 * 14 * 14 + depth * (
-        2 * vit + (vit * 3 * vit + 3 * vit) + (vit * vit + vit) + (vit * 2 * vit_mlp + 2 * vit_mlp) + (vit_mlp * vit + vit)
-    ) + vit + (merged * merged + merged) + (merged * 2048 + 2048)
+    vision = (
+        vit * 3 * 2 * 14 * 14
+        + depth
+        * (
+            2 * vit
+            + (vit * 3 * vit + 3 * vit)
+            + (vit * vit + vit)
+            + (vit * 2 * vit_mlp + 2 * vit_mlp)
+            + (vit_mlp * vit + vit)
+        )
+        + vit
+        + (merged * merged + merged)
+        + (merged * 2048 + 2048)
+    )
     qkv = (16 + 2 * 2) * 128
 
     def expert(width: int, mlp: int) -> int:
@@ -78,7 +97,11 @@ def test_both_layouts_load_every_tensor_by_value(released, tensors):
     if layout == ORIGINAL:
         assert sorted(report.ignored) == ["action_preprocessor.normalizer_action.min.robot_a", "lm_head.weight"]
     cfg, d = model.config, TINY_RELEASE
-    assert (cfg.text.hidden_size, cfg.action.hidden_size, cfg.action.intermediate_size) == (d["text"], d["act"], d["act_mlp"])
+    assert (cfg.text.hidden_size, cfg.action.hidden_size, cfg.action.intermediate_size) == (
+        d["text"],
+        d["act"],
+        d["act_mlp"],
+    )
     assert cfg.text.vocab_size == d["vocab"] and cfg.action_vocab_size == 0
     assert model.lm_head.weight is model.decoder.embed_tokens.weight
 
@@ -90,11 +113,16 @@ def test_fused_tensors_split_to_the_right_modules(released, tensors):
     qkv = tensors["model.layers.1.self_attn.qkv_proj_experts.1.weight"]
     expert = model.decoder.layers[1].action_expert
     assert torch.equal(expert.self_attn.q_proj.weight, qkv[: d["heads"] * hd])
-    assert torch.equal(expert.self_attn.k_proj.weight, qkv[d["heads"] * hd: (d["heads"] + d["kv_heads"]) * hd])
-    assert torch.equal(expert.self_attn.v_proj.bias, tensors["model.layers.1.self_attn.qkv_proj_experts.1.bias"][-d["kv_heads"] * hd:])
+    assert torch.equal(expert.self_attn.k_proj.weight, qkv[d["heads"] * hd : (d["heads"] + d["kv_heads"]) * hd])
+    assert torch.equal(
+        expert.self_attn.v_proj.bias, tensors["model.layers.1.self_attn.qkv_proj_experts.1.bias"][-d["kv_heads"] * hd :]
+    )
     gate_up = tensors["model.layers.0.moe.experts.0.gate_up_proj.weight"]
-    assert torch.equal(model.decoder.layers[0].mlp.up_proj.weight, gate_up[d["vl_mlp"]:])
-    assert torch.equal(model.model.visual.blocks[1].mlp.gate_proj.bias, tensors["visual.blocks.1.mlp.gate_up_proj.bias"][: d["vit_mlp"]])
+    assert torch.equal(model.decoder.layers[0].mlp.up_proj.weight, gate_up[d["vl_mlp"] :])
+    assert torch.equal(
+        model.model.visual.blocks[1].mlp.gate_proj.bias,
+        tensors["visual.blocks.1.mlp.gate_up_proj.bias"][: d["vit_mlp"]],
+    )
     assert torch.equal(model.decoder.action_norm.weight, tensors["model.norms.1.weight"])
 
 
@@ -176,8 +204,12 @@ def test_missing_tensor_is_named(tensors, tmp_path):
 
 
 def test_misshaped_and_unexpected_tensors_are_named_together(tensors, tmp_path):
-    path = _rewrite(tmp_path, tensors, ORIGINAL, **{"action_preprocessor.w3.weight": torch.zeros(16, 15),
-                                                     "model.extra.weight": torch.zeros(3)})
+    path = _rewrite(
+        tmp_path,
+        tensors,
+        ORIGINAL,
+        **{"action_preprocessor.w3.weight": torch.zeros(16, 15), "model.extra.weight": torch.zeros(3)},
+    )
     with pytest.raises(PolicyError) as err:
         WallOSS.from_wall_oss(path)
     message = str(err.value)
@@ -203,11 +235,15 @@ def test_release_stats_start_a_fine_tune_where_widths_agree():
     from policy.train.trainer import release_start_stats
 
     valid = (True,) * 20 + (False,) * 6
-    data = {"action": NormStats((0.0,) * 26, (1.0,) * 26, valid, 50),
-            "observation.state/a": NormStats((0.0,) * 14, (1.0,) * 14, (True,) * 14, 50),
-            "observation.state/b": NormStats((0.0,) * 26, (1.0,) * 26, (True,) * 26, 50)}
-    release = {"action": NormStats((-2.0,) * 26, (3.0,) * 26, (True,) * 26, 0),
-               "observation.state": NormStats((-1.0,) * 26, (1.0,) * 26, (True,) * 26, 0)}
+    data = {
+        "action": NormStats((0.0,) * 26, (1.0,) * 26, valid, 50),
+        "observation.state/a": NormStats((0.0,) * 14, (1.0,) * 14, (True,) * 14, 50),
+        "observation.state/b": NormStats((0.0,) * 26, (1.0,) * 26, (True,) * 26, 50),
+    }
+    release = {
+        "action": NormStats((-2.0,) * 26, (3.0,) * 26, (True,) * 26, 0),
+        "observation.state": NormStats((-1.0,) * 26, (1.0,) * 26, (True,) * 26, 0),
+    }
     out = release_start_stats(data, release)
     assert out["action"].q99 == (3.0,) * 26 and out["action"].valid == valid  # the data's DoFs stay
     assert out["observation.state/a"] == data["observation.state/a"]  # 14-D: no release slot to take
@@ -246,8 +282,11 @@ def test_placeholders_are_added_to_a_folder_without_them_and_mismatches_are_name
     tokenizer = load_text_tokenizer(tmp_path)
     assert tokenizer.convert_tokens_to_ids(["<|propri|>", "<|action|>"]) == [151665, 151666]
     raw = AutoTokenizer.from_pretrained(str(default_tokenizer_dir()), local_files_only=True)
-    with pytest.raises(PolicyError, match=r"lacks <\|propri\|> and has 151669 tokens, so adding it would give it id 151669; "
-                                          r"the model expects 151665 \(SpecialTokens.proprio_placeholder\)"):
+    with pytest.raises(
+        PolicyError,
+        match=r"lacks <\|propri\|> and has 151669 tokens, so adding it would give it id 151669; "
+        r"the model expects 151665 \(SpecialTokens.proprio_placeholder\)",
+    ):
         add_placeholders(raw, SpecialTokens())
     with pytest.raises(PolicyError, match=r"maps <\|propri\|> to nothing \(the model expects 151665"):
         SequenceBuilder(debug_config(), tokenizer=raw)  # an object is checked, not changed
@@ -323,6 +362,9 @@ def test_tokenizer_ids_that_disagree_with_the_config_are_named(tensors, tmp_path
     write_release(shifted, ORIGINAL, tensors, tokenizer=True)
     config = json.loads((shifted / "config.json").read_text())
     (shifted / "config.json").write_text(json.dumps({**config, "action_token_id": 151667}))
-    with pytest.raises(PolicyError, match=r"<\|action\|> to 151666 \(the model expects 151667, "
-                                          r"SpecialTokens.action_placeholder\).*action_token_id"):
+    with pytest.raises(
+        PolicyError,
+        match=r"<\|action\|> to 151666 \(the model expects 151667, "
+        r"SpecialTokens.action_placeholder\).*action_token_id",
+    ):
         WallOSS.from_wall_oss(shifted)

@@ -17,8 +17,16 @@ def tiny_dataset(base: Path, frames: int = 16, episodes: int = 1) -> Path:
         from collection import record_demos
 
         root = base / f"data_{key}"
-        record_demos(task="block_sorting", robot="aloha", episodes=episodes, root=root, image_size=(32, 32),
-                     max_frames=frames, progress=False, fps=10)
+        record_demos(
+            task="block_sorting",
+            robot="aloha",
+            episodes=episodes,
+            root=root,
+            image_size=(32, 32),
+            max_frames=frames,
+            progress=False,
+            fps=10,
+        )
         _cache[key] = root / DATASET
     return _cache[key]
 

@@ -42,8 +42,12 @@ def cmd_jobs(args) -> int:
             raise AppError(f"jobs {args.action} needs a job ID")
         if args.action == "show":
             job = registry.refresh(args.id)
-            info = {**job.summary(), "argv": job.argv,
-                    "checkpoints": [str(p) for p in registry.checkpoints(job.id)], "log_tail": registry.log_tail(job.id)}
+            info = {
+                **job.summary(),
+                "argv": job.argv,
+                "checkpoints": [str(p) for p in registry.checkpoints(job.id)],
+                "log_tail": registry.log_tail(job.id),
+            }
             if job.config.get("eval_task"):  # the learning curve: held-out progress per evaluated checkpoint
                 info["eval_curve"] = registry.eval_curve(job.id)
             print(json.dumps(info, indent=2))
@@ -58,8 +62,12 @@ def cmd_jobs(args) -> int:
 def add_train_parser(sub):
     """``wall-studio train …``: hands its arguments to ``policy.train.cli`` (imported only when run,
     so building the CLI parser does not import torch)."""
-    p = sub.add_parser("train", help="fine-tune Wall-OSS on recorded datasets (see wall-studio train --help)",
-                       add_help=False, prefix_chars="\0")
+    p = sub.add_parser(
+        "train",
+        help="fine-tune Wall-OSS on recorded datasets (see wall-studio train --help)",
+        add_help=False,
+        prefix_chars="\0",
+    )
     p.add_argument("args", nargs=argparse.REMAINDER)
 
     def run(args) -> int:

@@ -17,7 +17,6 @@ from pathlib import Path
 
 def cmd_tasks(args: argparse.Namespace) -> int:
     import sim
-
     from app.cli.suites import describe_suites, tasks_of
 
     if args.suites:
@@ -108,7 +107,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="wall-studio", description="Wall Studio: teleoperate, record, train, roll out.")
+    parser = argparse.ArgumentParser(
+        prog="wall-studio", description="Wall Studio: teleoperate, record, train, roll out."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("tasks", help="list tasks, their category, robots and rubric steps")
@@ -119,8 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demos", help="record scripted-expert demonstrations to a LeRobot dataset")
     p.add_argument("--task", default=None)
-    p.add_argument("--suite", action="append", default=None,
-                   help="record every task of a named suite (repeatable), one dataset <robot>_<task> each")
+    p.add_argument(
+        "--suite",
+        action="append",
+        default=None,
+        help="record every task of a named suite (repeatable), one dataset <robot>_<task> each",
+    )
     p.add_argument("--robot", default="aloha")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--root", required=True, help="data folder holding the datasets")
@@ -128,10 +133,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fps", type=int, default=30)
     p.add_argument("--image-size", type=int, default=224)
-    p.add_argument("--workers", type=int, default=None,
-                   help="processes that render the cameras (default: one per core); episodes stay in seed order")
-    p.add_argument("--vcodec", default="h264", choices=("h264", "hevc", "libsvtav1"),
-                   help="video codec (h264: fast on a CPU; libsvtav1: lerobot's default, smaller files)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="processes that render the cameras (default: one per core); episodes stay in seed order",
+    )
+    p.add_argument(
+        "--vcodec",
+        default="h264",
+        choices=("h264", "hevc", "libsvtav1"),
+        help="video codec (h264: fast on a CPU; libsvtav1: lerobot's default, smaller files)",
+    )
     p.set_defaults(func=cmd_demos)
 
     p = sub.add_parser("model-info", help="parameter counts of a model preset (meta device, no memory)")

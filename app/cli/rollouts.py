@@ -12,23 +12,37 @@ import json
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    from app.cli.suites import tasks_of
     from app.rollouts import EvalConfig, evaluate, format_table, write_report
 
-    from app.cli.suites import tasks_of
-
-    cfg = EvalConfig(checkpoint=args.checkpoint, tasks=tasks_of(args.task, args.suite), episodes=args.episodes,
-                     robot=args.robot, seed=args.seed, fps=args.fps, image_size=(args.image_size, args.image_size),
-                     max_steps=args.max_steps, workers=args.workers, smooth=not args.raw,
-                     latency_s=args.latency, source=args.source, oracle=args.oracle, dataset=args.dataset,
-                     horizon=args.horizon)
+    cfg = EvalConfig(
+        checkpoint=args.checkpoint,
+        tasks=tasks_of(args.task, args.suite),
+        episodes=args.episodes,
+        robot=args.robot,
+        seed=args.seed,
+        fps=args.fps,
+        image_size=(args.image_size, args.image_size),
+        max_steps=args.max_steps,
+        workers=args.workers,
+        smooth=not args.raw,
+        latency_s=args.latency,
+        source=args.source,
+        oracle=args.oracle,
+        dataset=args.dataset,
+        horizon=args.horizon,
+    )
 
     def progress(r: dict) -> None:
         ref = r.get("reference_progress")
-        print(f"  {r['task']} seed {r['seed']}: progress {r['progress']:.0f}%"
-              + (f" (reference {ref:.0f}%)" if ref is not None else "")
-              + f"  success {r['success']}  steps {r['steps']}  chunks {r['executed_chunks']} executed / "
-              f"{r['clipped_chunks']} clipped / {r['rejected_chunks']} rejected  "
-              f"latency {r['latency_s']['median'] or 0:.3f} s", flush=True)
+        print(
+            f"  {r['task']} seed {r['seed']}: progress {r['progress']:.0f}%"
+            + (f" (reference {ref:.0f}%)" if ref is not None else "")
+            + f"  success {r['success']}  steps {r['steps']}  chunks {r['executed_chunks']} executed / "
+            f"{r['clipped_chunks']} clipped / {r['rejected_chunks']} rejected  "
+            f"latency {r['latency_s']['median'] or 0:.3f} s",
+            flush=True,
+        )
 
     report = evaluate(cfg, progress=progress)
     print(format_table(report))
@@ -91,26 +105,41 @@ _CKPT_HELP = "a checkpoint folder, or a run dir (meaning its latest checkpoint)"
 def add_eval_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="headless rubric-scored rollouts of a checkpoint (or an oracle)")
     p.add_argument("--checkpoint", default=None, help=_CKPT_HELP)
-    p.add_argument("--oracle", choices=("expert", "replay"), default=None,
-                   help="instead of a checkpoint: the scripted expert's own chunks (expert), or a recorded "
-                        "dataset's training chunks on each episode's layout (replay, with --dataset); both run "
-                        "through the same chunk execution path and are compared with their reference")
+    p.add_argument(
+        "--oracle",
+        choices=("expert", "replay"),
+        default=None,
+        help="instead of a checkpoint: the scripted expert's own chunks (expert), or a recorded "
+        "dataset's training chunks on each episode's layout (replay, with --dataset); both run "
+        "through the same chunk execution path and are compared with their reference",
+    )
     p.add_argument("--dataset", default=None, help="the dataset the replay oracle replays (its first --episodes)")
     p.add_argument("--task", action="append", default=None, help="task to evaluate (repeatable)")
-    p.add_argument("--suite", action="append", default=None, metavar="SUITE",
-                   help="a named suite of the report's tasks (repeatable; see `wall-studio tasks --suites`): "
-                        "its tasks that this sim has, besides any --task")
+    p.add_argument(
+        "--suite",
+        action="append",
+        default=None,
+        metavar="SUITE",
+        help="a named suite of the report's tasks (repeatable; see `wall-studio tasks --suites`): "
+        "its tasks that this sim has, besides any --task",
+    )
     p.add_argument("--episodes", type=int, default=10, help="seeded episodes per task")
     p.add_argument("--robot", default="aloha")
     p.add_argument("--seed", type=int, default=0, help="episode i uses layout seed SEED + i")
     p.add_argument("--fps", type=int, default=30)
     p.add_argument("--image-size", type=int, default=224)
     p.add_argument("--max-steps", type=int, default=None, help="cap on control ticks (default: the task's)")
-    p.add_argument("--workers", type=int, default=None, help="parallel processes (default: min(cores, episodes); 0: inline)")
+    p.add_argument(
+        "--workers", type=int, default=None, help="parallel processes (default: min(cores, episodes); 0: inline)"
+    )
     p.add_argument("--latency", type=float, default=None, help="fixed policy latency [s] (default: measured)")
     p.add_argument("--raw", action="store_true", help="execute chunks raw, without ruckig smoothing")
-    p.add_argument("--horizon", type=int, default=None,
-                   help="chunk rows kept per chunk (default: one second); fewer re-plans sooner, more closed-loop")
+    p.add_argument(
+        "--horizon",
+        type=int,
+        default=None,
+        help="chunk rows kept per chunk (default: one second); fewer re-plans sooner, more closed-loop",
+    )
     p.add_argument("--source", default=None, help="dataset whose state statistics to use (multi-dataset runs)")
     p.add_argument("--json", default=None, metavar="OUT", help="write the full report (per-episode timelines) here")
     p.set_defaults(func=cmd_eval)

@@ -49,9 +49,18 @@ def write_eval_curve(run_dir: Path, curve: dict[str, Any]) -> None:
 
 def new_eval_curve(config: dict[str, Any]) -> dict[str, Any]:
     n = int(config["eval_episodes"])
-    return {"format": CURVE_FORMAT, "task": config["eval_task"], "robot": config["eval_robot"],
-            "episodes": n, "seeds": [0, n - 1], "every_minutes": config["eval_every_minutes"],
-            "points": [], "errors": [], "pending": None, "complete": False}
+    return {
+        "format": CURVE_FORMAT,
+        "task": config["eval_task"],
+        "robot": config["eval_robot"],
+        "episodes": n,
+        "seeds": [0, n - 1],
+        "every_minutes": config["eval_every_minutes"],
+        "points": [],
+        "errors": [],
+        "pending": None,
+        "complete": False,
+    }
 
 
 def training_minutes(job: Job, step: int, checkpoint: Path | None = None) -> float | None:
@@ -77,8 +86,13 @@ def record_eval_result(run_dir: Path, pending: dict[str, Any], exit_code: int | 
 
     curve = read_eval_curve(run_dir)
     out, log = Path(pending["out"]), Path(pending["log"])
-    base = {"step": pending["step"], "checkpoint": pending["checkpoint"], "minutes": pending.get("minutes"),
-            "started": pending["started"], "time": time.time()}
+    base = {
+        "step": pending["step"],
+        "checkpoint": pending["checkpoint"],
+        "minutes": pending.get("minutes"),
+        "started": pending["started"],
+        "time": time.time(),
+    }
     try:
         if exit_code not in (None, 0):
             raise AppError(f"evaluation exited with code {exit_code}")
@@ -87,10 +101,18 @@ def record_eval_result(run_dir: Path, pending: dict[str, Any], exit_code: int | 
         report = json.loads(out.read_text())
         check_report(report)
         task = report["tasks"].get(pending["task"]) or next(iter(report["tasks"].values()))
-        curve["points"].append({**base, "task": pending["task"], "progress": float(task["progress"]),
-                                "success_rate": float(task["success_rate"]), "episodes": len(task["episodes"]),
-                                "chunks": task.get("chunks"), "eval_seconds": report.get("seconds"),
-                                "report": str(out.relative_to(run_dir)) if out.is_relative_to(run_dir) else str(out)})
+        curve["points"].append(
+            {
+                **base,
+                "task": pending["task"],
+                "progress": float(task["progress"]),
+                "success_rate": float(task["success_rate"]),
+                "episodes": len(task["episodes"]),
+                "chunks": task.get("chunks"),
+                "eval_seconds": report.get("seconds"),
+                "report": str(out.relative_to(run_dir)) if out.is_relative_to(run_dir) else str(out),
+            }
+        )
         curve["points"].sort(key=lambda p: p["step"])
     except (AppError, OSError, ValueError, KeyError, TypeError, StopIteration) as exc:
         lines = tail_lines(log, 8)
@@ -98,4 +120,3 @@ def record_eval_result(run_dir: Path, pending: dict[str, Any], exit_code: int | 
     curve["pending"] = None
     write_eval_curve(run_dir, curve)
     return curve
-

@@ -128,18 +128,40 @@ class Job:
         return min(eta, max(0.0, self.budget_s - elapsed)) if self.budget_s else eta
 
     def summary(self) -> dict[str, Any]:
-        return {"id": self.id, "name": self.name, "status": self.status, "pid": self.pid, "step": self.step,
-                "total_steps": self.total_steps, "progress": round(self.progress, 4), "run_dir": str(self.run_dir),
-                "created": self.created, "started": self.started, "finished": self.finished,
-                "eta_s": self.eta_seconds(), "error": self.error, "config": self.config}
+        return {
+            "id": self.id,
+            "name": self.name,
+            "status": self.status,
+            "pid": self.pid,
+            "step": self.step,
+            "total_steps": self.total_steps,
+            "progress": round(self.progress, 4),
+            "run_dir": str(self.run_dir),
+            "created": self.created,
+            "started": self.started,
+            "finished": self.finished,
+            "eta_s": self.eta_seconds(),
+            "error": self.error,
+            "config": self.config,
+        }
 
 
 def _row_to_job(row: sqlite3.Row) -> Job:
     return Job(
-        id=row["id"], name=row["name"], config=json.loads(row["config"]), argv=json.loads(row["argv"]),
-        status=row["status"], pid=row["pid"], run_dir=Path(row["run_dir"]), log_path=Path(row["log_path"]),
-        step=row["step"], total_steps=row["total_steps"], created=row["created"], started=row["started"],
-        finished=row["finished"], error=row["error"],
+        id=row["id"],
+        name=row["name"],
+        config=json.loads(row["config"]),
+        argv=json.loads(row["argv"]),
+        status=row["status"],
+        pid=row["pid"],
+        run_dir=Path(row["run_dir"]),
+        log_path=Path(row["log_path"]),
+        step=row["step"],
+        total_steps=row["total_steps"],
+        created=row["created"],
+        started=row["started"],
+        finished=row["finished"],
+        error=row["error"],
     )
 
 
@@ -253,8 +275,10 @@ class JobRegistry:
             robot, fps = dataset_recording(self.data_dir, spec.datasets)
             robots = sim.get_task(spec.eval_task).robots
             if robot not in robots:
-                raise AppError(f"evaluation task {spec.eval_task!r} does not support robot {robot!r} (the datasets' "
-                               f"robot); it supports {', '.join(robots)}")
+                raise AppError(
+                    f"evaluation task {spec.eval_task!r} does not support robot {robot!r} (the datasets' "
+                    f"robot); it supports {', '.join(robots)}"
+                )
             spec = replace(spec, eval_robot=robot, eval_fps=fps)
         argv = [self.python, "-m", spec.module, *spec.trainer_args(self.data_dir, run_dir)]
         run_dir.mkdir(parents=True)
@@ -272,8 +296,15 @@ class JobRegistry:
         child_env = {**child_environment(), "PYTHONUNBUFFERED": "1", **(env or {})}
         try:
             with log_path.open("ab") as log:
-                proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                        cwd=_project_root(), env=child_env, start_new_session=True)
+                proc = subprocess.Popen(
+                    argv,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                    cwd=_project_root(),
+                    env=child_env,
+                    start_new_session=True,
+                )
         except OSError as exc:
             self._update(job_id, status="failed", finished=time.time(), error=f"could not start: {exc}")
             raise AppError(f"could not start the training process: {exc}") from exc
@@ -343,17 +374,25 @@ class JobRegistry:
             if summary is not None and exit_code in (None, 0) and Path(str(summary["checkpoint"])).is_dir():
                 status = {"state": "done", "time": time.time(), **summary}
             else:
-                status = {"state": "failed", "time": time.time(),
-                          "error": "the ACT trainer exited without finishing"
-                          + (f" (exit code {exit_code})" if exit_code is not None else "")}
+                status = {
+                    "state": "failed",
+                    "time": time.time(),
+                    "error": "the ACT trainer exited without finishing"
+                    + (f" (exit code {exit_code})" if exit_code is not None else ""),
+                }
             write_json(job.run_dir / STATUS_FILE, status)
         if status.get("state") == "done":
             self._update(job.id, status="done", step=step, finished=time.time(), error=None)
             return
         lines = tail_lines(job.log_path, 15)
         reason = status.get("error") or "the training process exited without finishing"
-        self._update(job.id, status="failed", step=step, finished=time.time(),
-                     error=reason + ("\n--- last log lines ---\n" + "\n".join(lines) if lines else ""))
+        self._update(
+            job.id,
+            status="failed",
+            step=step,
+            finished=time.time(),
+            error=reason + ("\n--- last log lines ---\n" + "\n".join(lines) if lines else ""),
+        )
 
     # -- control ---------------------------------------------------------------------------------
 
@@ -381,10 +420,17 @@ class JobRegistry:
             finished = time.time()
             # A killed trainer cannot write its own final state: its status.json would say "running" forever.
             if read_status(job.run_dir).get("state") in (None, "running"):
-                write_json(job.run_dir / STATUS_FILE, {"state": "cancelled", "time": finished,
-                                                        "error": "cancelled by the user"})
-            self._update(job.id, status="cancelled", step=last_step(job.run_dir), finished=finished,
-                         error="cancelled by the user")
+                write_json(
+                    job.run_dir / STATUS_FILE,
+                    {"state": "cancelled", "time": finished, "error": "cancelled by the user"},
+                )
+            self._update(
+                job.id,
+                status="cancelled",
+                step=last_step(job.run_dir),
+                finished=finished,
+                error="cancelled by the user",
+            )
         finally:
             self._cancelling.discard(job.id)
         self._stop_eval(job, "stopped: the job was cancelled")
@@ -469,15 +515,27 @@ class JobRegistry:
         cfg = job.config
         step = checkpoint_step(checkpoint)
         out = job.run_dir / EVALS_DIR / f"{checkpoint.name}.json"
-        pending = {"checkpoint": checkpoint.name, "step": step, "minutes": training_minutes(job, step, checkpoint),
-                   "task": cfg["eval_task"], "out": str(out), "log": str(out.with_suffix(".log")),
-                   "started": time.time()}
+        pending = {
+            "checkpoint": checkpoint.name,
+            "step": step,
+            "minutes": training_minutes(job, step, checkpoint),
+            "task": cfg["eval_task"],
+            "out": str(out),
+            "log": str(out.with_suffix(".log")),
+            "started": time.time(),
+        }
         try:
             out.unlink(missing_ok=True)  # a report from an earlier studio's attempt is not this run's
-            config = EvalConfig(checkpoint=str(checkpoint), tasks=(cfg["eval_task"],),
-                                episodes=int(cfg["eval_episodes"]), robot=cfg["eval_robot"], seed=0,
-                                fps=int(cfg.get("eval_fps") or 30), max_steps=cfg.get("eval_max_steps"),
-                                latency_s=EVAL_LATENCY_S)
+            config = EvalConfig(
+                checkpoint=str(checkpoint),
+                tasks=(cfg["eval_task"],),
+                episodes=int(cfg["eval_episodes"]),
+                robot=cfg["eval_robot"],
+                seed=0,
+                fps=int(cfg.get("eval_fps") or 30),
+                max_steps=cfg.get("eval_max_steps"),
+                latency_s=EVAL_LATENCY_S,
+            )
             ev = launch_eval(config, out)
         except (AppError, OSError, ValueError) as exc:
             curve["errors"].append({**pending, "time": time.time(), "error": f"could not start the evaluation: {exc}"})
@@ -502,8 +560,10 @@ class JobRegistry:
                 if self._eval_running(job, pending)[0]:
                     _signal_group(pending["pid"], signal.SIGKILL)
             self._evals.pop(job.id, None)
-            curve["errors"].append({k: pending.get(k) for k in ("step", "checkpoint", "minutes", "started")}
-                                   | {"time": time.time(), "error": reason})
+            curve["errors"].append(
+                {k: pending.get(k) for k in ("step", "checkpoint", "minutes", "started")}
+                | {"time": time.time(), "error": reason}
+            )
             curve["pending"] = None
             write_eval_curve(job.run_dir, curve)
 
@@ -530,4 +590,3 @@ def _signal_group(pid: int, sig: int) -> None:
 def _project_root() -> Path:
     """Where ``python -m policy.train`` resolves the project packages from."""
     return Path(__file__).resolve().parents[2]
-

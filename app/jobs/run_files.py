@@ -81,4 +81,3 @@ def checkpoint_step(path: Path) -> int:
         return int(json.loads((path / "trainer.json").read_text())["step"])
     except (OSError, ValueError, KeyError, TypeError):
         return int(path.name.rsplit("_", 1)[-1])
-

@@ -88,8 +88,10 @@ class TrainJobSpec:
             self._check_act()
             return
         if self.minutes is not None or self.save_every_minutes is not None:
-            raise AppError("a time budget and save-every-minutes are ACT options; a Wall-OSS run stops at Steps "
-                           "and saves every Save every steps")
+            raise AppError(
+                "a time budget and save-every-minutes are ACT options; a Wall-OSS run stops at Steps "
+                "and saves every Save every steps"
+            )
         if self.strategy not in self.STRATEGIES:
             raise AppError(f"unknown strategy {self.strategy!r}; choices: {', '.join(self.STRATEGIES)}")
         if self.init_stats not in ("release", "dataset"):
@@ -100,25 +102,33 @@ class TrainJobSpec:
         _check_int("batch size", self.batch_size, 1, MAX_BATCH)
         _check_int("save every", self.save_every, 1, MAX_STEPS)
         if not isinstance(self.lr, (int, float)) or not (MIN_LR <= self.lr <= MAX_LR):
-            raise AppError(f"learning rate must be between {MIN_LR:g} and {MAX_LR:g}, got {self.lr!r} "
-                           "(fine-tuning typically uses 1e-5 to 1e-4)")
+            raise AppError(
+                f"learning rate must be between {MIN_LR:g} and {MAX_LR:g}, got {self.lr!r} "
+                "(fine-tuning typically uses 1e-5 to 1e-4)"
+            )
         if self.save_every > self.steps:
-            raise AppError(f"save every ({self.save_every}) is more than steps ({self.steps}); "
-                           f"set it to {self.steps} or less (the last step is always saved)")
+            raise AppError(
+                f"save every ({self.save_every}) is more than steps ({self.steps}); "
+                f"set it to {self.steps} or less (the last step is always saved)"
+            )
 
     def _check_act(self) -> None:
         # The baseline trains LeRobot's ACT from scratch on the Wall Studio data pipeline: the Wall-OSS
         # options would be silently ignored, so the ones a user could expect to matter are refused.
         if self.init:
-            raise AppError("ACT trains from scratch (no pretrained backbone can be downloaded); "
-                           "set Init checkpoint to (none) or choose Wall-OSS")
+            raise AppError(
+                "ACT trains from scratch (no pretrained backbone can be downloaded); "
+                "set Init checkpoint to (none) or choose Wall-OSS"
+            )
         if self.strategy != "co-training" or self.tokenizer != "rvq" or self.loss != "action":
             raise AppError("strategy, action tokenizer and flow loss are Wall-OSS options; ACT has none of them")
         _check_int("steps", self.steps, 1, MAX_STEPS)
         _check_int("batch size", self.batch_size, 1, MAX_BATCH)
         if not isinstance(self.lr, (int, float)) or not (MIN_LR <= self.lr <= MAX_LR):
-            raise AppError(f"learning rate must be between {MIN_LR:g} and {MAX_LR:g}, got {self.lr!r} "
-                           "(ACT typically uses 1e-5 to 1e-4)")
+            raise AppError(
+                f"learning rate must be between {MIN_LR:g} and {MAX_LR:g}, got {self.lr!r} "
+                "(ACT typically uses 1e-5 to 1e-4)"
+            )
         if self.minutes is not None:
             _check_minutes("time budget", self.minutes, lo=0.01)
         if self.save_every_minutes is not None:
@@ -154,17 +164,50 @@ class TrainJobSpec:
         for d in self.datasets:
             args += ["--dataset", str(safe_child(data_dir, d, "dataset"))]
         if self.policy == "act":
-            args += ["--out", str(run_dir), "--policy", "act", "--steps", str(self.steps), "--lr", repr(self.lr),
-                     "--batch-size", str(self.batch_size), "--seed", str(self.seed)]
+            args += [
+                "--out",
+                str(run_dir),
+                "--policy",
+                "act",
+                "--steps",
+                str(self.steps),
+                "--lr",
+                repr(self.lr),
+                "--batch-size",
+                str(self.batch_size),
+                "--seed",
+                str(self.seed),
+            ]
             if self.minutes is not None:
                 args += ["--minutes", repr(float(self.minutes))]
             if self.save_every_minutes is not None:
                 args += ["--save-every-minutes", repr(float(self.save_every_minutes))]
             return args + list(self.extra)
-        args += ["--out", str(run_dir), "--preset", self.preset, "--steps", str(self.steps), "--lr", repr(self.lr),
-                 "--batch-size", str(self.batch_size), "--save-every", str(self.save_every),
-                 "--tokenizer", self.tokenizer, "--loss", self.loss, "--mm-ratio", repr(self.mm_ratio),
-                 "--grad-share-every", str(self.grad_share_interval), "--seed", str(self.seed), "--no-progress"]
+        args += [
+            "--out",
+            str(run_dir),
+            "--preset",
+            self.preset,
+            "--steps",
+            str(self.steps),
+            "--lr",
+            repr(self.lr),
+            "--batch-size",
+            str(self.batch_size),
+            "--save-every",
+            str(self.save_every),
+            "--tokenizer",
+            self.tokenizer,
+            "--loss",
+            self.loss,
+            "--mm-ratio",
+            repr(self.mm_ratio),
+            "--grad-share-every",
+            str(self.grad_share_interval),
+            "--seed",
+            str(self.seed),
+            "--no-progress",
+        ]
         if self.init:
             args += ["--init", str(resolve_init(data_dir, self.init)), "--init-stats", self.init_stats]
         if self.strategy == "flow-only":
@@ -186,17 +229,23 @@ def dataset_recording(data_dir: Path, names: tuple[str, ...]) -> tuple[str, int]
         try:
             info = json.loads(info_path.read_text())
         except FileNotFoundError:
-            raise AppError(f"dataset {name!r} has no meta/info.json under {data_dir}; "
-                           "evaluate during training needs the datasets' robot") from None
+            raise AppError(
+                f"dataset {name!r} has no meta/info.json under {data_dir}; "
+                "evaluate during training needs the datasets' robot"
+            ) from None
         except (OSError, json.JSONDecodeError) as exc:
             raise AppError(f"dataset {name!r}: meta/info.json is unreadable ({exc})") from None
         robots[name], rates[name] = str(info.get("robot_type") or ""), int(info.get("fps") or 0)
     if len(set(robots.values())) != 1 or not next(iter(robots.values())):
-        raise AppError("evaluate during training needs datasets recorded on one robot; these are "
-                       + ", ".join(f"{n}: {r or 'unknown'}" for n, r in robots.items()))
+        raise AppError(
+            "evaluate during training needs datasets recorded on one robot; these are "
+            + ", ".join(f"{n}: {r or 'unknown'}" for n, r in robots.items())
+        )
     if len(set(rates.values())) != 1:
-        raise AppError("evaluate during training needs datasets recorded at one fps; these are "
-                       + ", ".join(f"{n}: {r}" for n, r in rates.items()))
+        raise AppError(
+            "evaluate during training needs datasets recorded at one fps; these are "
+            + ", ".join(f"{n}: {r}" for n, r in rates.items())
+        )
     return next(iter(robots.values())), next(iter(rates.values()))
 
 
@@ -211,4 +260,3 @@ def resolve_init(data_dir: Path, init: str) -> Path:
     if not full.is_dir():
         raise AppError(f"init checkpoint {init!r} is not a folder under {data_dir}")
     return full
-

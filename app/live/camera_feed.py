@@ -82,7 +82,9 @@ class CameraFeed:
         self.frames.put(out)
         return out
 
-    def render_now(self, cameras: tuple[str, ...], size: tuple[int, int], timeout: float = 30.0) -> dict[str, np.ndarray]:
+    def render_now(
+        self, cameras: tuple[str, ...], size: tuple[int, int], timeout: float = 30.0
+    ) -> dict[str, np.ndarray]:
         """Images of the newest tick at ``size`` = (height, width), rendered on the feed's thread."""
         t = self._thread
         if t is None or not t.is_alive() or threading.current_thread() is t:

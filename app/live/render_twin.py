@@ -44,7 +44,9 @@ class RenderTwin:
             self.env.reset(seed=seed)  # may rebuild the model
             self.spec = EnvSpec(self.spec.robot, self.spec.task, seed, self.spec.fps, self.spec.image_size)
 
-    def render(self, physics_state: np.ndarray, size: tuple[int, int], cameras: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    def render(
+        self, physics_state: np.ndarray, size: tuple[int, int], cameras: tuple[str, ...] | None = None
+    ) -> dict[str, np.ndarray]:
         """camera -> (H, W, 3) uint8 at ``size`` = (height, width)."""
         cams = self.cameras if cameras is None else cameras
         unknown = [c for c in cams if c not in self.cameras]

@@ -100,7 +100,11 @@ def capsule_mesh(radius: float, half_length: float, segments: int = 16) -> tuple
         for j in range(segments):
             phi = 2 * np.pi * j / segments
             verts.append(
-                (radius * np.sin(theta) * np.cos(phi), radius * np.sin(theta) * np.sin(phi), radius * np.cos(theta) + z_off)
+                (
+                    radius * np.sin(theta) * np.cos(phi),
+                    radius * np.sin(theta) * np.sin(phi),
+                    radius * np.cos(theta) + z_off,
+                )
             )
     # Duplicate the equator ring so the cylinder section joins the two hemispheres.
     verts = np.array(verts, dtype=np.float32)
@@ -205,7 +209,8 @@ class SceneMirror:
         changed = [
             b
             for b in ids
-            if np.abs(xpos[b] - self._sent_pos[b]).max() > POSE_EPS or np.abs(xquat[b] - self._sent_quat[b]).max() > POSE_EPS
+            if np.abs(xpos[b] - self._sent_pos[b]).max() > POSE_EPS
+            or np.abs(xquat[b] - self._sent_quat[b]).max() > POSE_EPS
         ]
         if not changed:
             return 0

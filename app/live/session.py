@@ -69,7 +69,9 @@ class OperatorLock:
         holder = self._holder
         if holder != client_id:
             who = "nobody" if holder is None else f"browser {holder}"
-            raise AppError(f"browser {client_id} does not hold the operator lock ({who} does); press 'Take control' first")
+            raise AppError(
+                f"browser {client_id} does not hold the operator lock ({who} does); press 'Take control' first"
+            )
 
 
 class ClientRegistry:

@@ -90,7 +90,9 @@ class TeleopCommand:
         """Set the base velocity; with ``expires_at`` (monotonic seconds) it lapses to zero then (deadman)."""
         lim = self.limits
         vel = _finite("base velocity", np.array([vx, vy, wz]))
-        vel = np.clip(vel, [-lim.base_linear, -lim.base_linear, -lim.base_yaw], [lim.base_linear, lim.base_linear, lim.base_yaw])
+        vel = np.clip(
+            vel, [-lim.base_linear, -lim.base_linear, -lim.base_yaw], [lim.base_linear, lim.base_linear, lim.base_yaw]
+        )
         with self._lock:
             self._target.base_vel = vel
             self._drive_expires = expires_at
@@ -131,11 +133,18 @@ class TeleopCommand:
             self.version += 1
 
 
-def hold_target(current: dict[str, tuple[np.ndarray, np.ndarray]], gripper: float = 1.0, lift: float = 0.0,
-                head: np.ndarray | None = None) -> WholeBodyTarget:
+def hold_target(
+    current: dict[str, tuple[np.ndarray, np.ndarray]],
+    gripper: float = 1.0,
+    lift: float = 0.0,
+    head: np.ndarray | None = None,
+) -> WholeBodyTarget:
     """A target that keeps the robot where it is (used after reset)."""
     return WholeBodyTarget(
-        arms={arm: EETarget(np.array(current[arm][0], dtype=float), np.array(current[arm][1], dtype=float), gripper) for arm in ARMS},
+        arms={
+            arm: EETarget(np.array(current[arm][0], dtype=float), np.array(current[arm][1], dtype=float), gripper)
+            for arm in ARMS
+        },
         base_vel=np.zeros(3),
         lift=float(lift),
         head=np.zeros(2) if head is None else np.asarray(head, dtype=float),

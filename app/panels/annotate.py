@@ -20,7 +20,9 @@ class AnnotatePanel:
         self.current_frame = 0
         self.info = gui.add_markdown("_Open an episode to annotate it._")
         self.instruction = gui.add_text("Instruction", initial_value="", disabled=True)
-        self.paraphrases = gui.add_text("Paraphrases", initial_value="", multiline=True, disabled=True, hint="one per line")
+        self.paraphrases = gui.add_text(
+            "Paraphrases", initial_value="", multiline=True, disabled=True, hint="one per line"
+        )
         self.tags = gui.add_text("Tags", initial_value="", disabled=True, hint="comma-separated")
         self.save_text = gui.add_button("Save text", icon="device-floppy", disabled=True)
         with gui.add_folder("Step segments"):
@@ -43,7 +45,13 @@ class AnnotatePanel:
             self.delete = gui.add_button("Delete episode", color="red", icon="trash")
         self.save_text.on_click(ctx.guard(lambda _: self._save_text()))
         snap.on_click(ctx.guard(lambda ev: self._snap(ev.target.value)))
-        self.add_seg.on_click(ctx.guard(lambda _: self._edit("add_segment", int(self.seg_start.value), int(self.seg_end.value), self.seg_text.value)))
+        self.add_seg.on_click(
+            ctx.guard(
+                lambda _: self._edit(
+                    "add_segment", int(self.seg_start.value), int(self.seg_end.value), self.seg_text.value
+                )
+            )
+        )
         self.del_seg.on_click(ctx.guard(lambda _: self._edit("remove_segment", int(self.seg_index.value))))
         self.apply_verdict.on_click(ctx.guard(lambda _: self._verdict()))
         self.apply_success.on_click(ctx.guard(lambda _: self._success()))

@@ -31,8 +31,9 @@ class AskPanel:
         self.camera = gui.add_dropdown("Camera", cams, initial_value=cams[0])
         self.question = gui.add_text("Question", initial_value="Where is the red block?")
         self.ask = gui.add_button("Ask", icon="message-question")
-        self.answer = gui.add_markdown("_Ask about what a camera sees now; the first question loads the model "
-                                       "(this takes a while)._")
+        self.answer = gui.add_markdown(
+            "_Ask about what a camera sees now; the first question loads the model (this takes a while)._"
+        )
         self.image = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="answer", format="jpeg", visible=False)
         self._worker = None
         self._worker_ckpt = None
@@ -69,8 +70,9 @@ class AskPanel:
         # Loading takes seconds to minutes: start the worker on a thread and say so meanwhile.
         self._loading_since = time.monotonic()
         self.answer.content = f"Loading the model from `{path.name}` …"
-        threading.Thread(target=self._load_then_ask, args=(path, images, question), name="wall-ask-load",
-                         daemon=True).start()
+        threading.Thread(
+            target=self._load_then_ask, args=(path, images, question), name="wall-ask-load", daemon=True
+        ).start()
 
     def _load_then_ask(self, path, images: dict, question: str) -> None:
         from app.rollouts import PolicyWorker
@@ -99,8 +101,10 @@ class AskPanel:
 
     def refresh(self, snap) -> None:
         if self._loading_since is not None:
-            self.answer.content = (f"Loading the model ({time.monotonic() - self._loading_since:.0f} s; the first "
-                                   "question starts a model process) …")
+            self.answer.content = (
+                f"Loading the model ({time.monotonic() - self._loading_since:.0f} s; the first "
+                "question starts a model process) …"
+            )
             return
         if self._pending is None or self._worker is None:
             return

@@ -40,4 +40,6 @@ class CameraPanel:
             self.images[cam].image = img
         self.shown += 1
         if self.shown % 10 == 0:
-            self.rate.content = f"camera feed {feed.meter.rate():.1f} Hz (render {feed.meter.percentiles_ms()[0]:.0f} ms)"
+            self.rate.content = (
+                f"camera feed {feed.meter.rate():.1f} Hz (render {feed.meter.percentiles_ms()[0]:.0f} ms)"
+            )

@@ -148,8 +148,9 @@ class ClientView:
         if snap.scene_key != self._scene_key or self.mirror is None:
             if self.mirror is not None:
                 self.mirror.remove()
-            self.mirror = SceneMirror(self.client.scene, snap.model, snap.xpos, snap.xquat, root="/sim",
-                                      atomic=self.client.atomic)
+            self.mirror = SceneMirror(
+                self.client.scene, snap.model, snap.xpos, snap.xquat, root="/sim", atomic=self.client.atomic
+            )
             self.mirror.visible = self.live_visible
             self._scene_key = snap.scene_key
         elif self.live_visible:

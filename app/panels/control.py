@@ -12,8 +12,13 @@ class ControlPanel:
         self.status = gui.add_markdown("…")
         self.take = gui.add_button("Take control", icon="hand-grab", color="green")
         # Not grey: a grey button reads as disabled. Releasing stops the robot and lets another browser drive.
-        self.release = gui.add_button("Release control", icon="hand-stop", color="orange", visible=False,
-                                      hint="Stop the robot where it is and let another browser take control")
+        self.release = gui.add_button(
+            "Release control",
+            icon="hand-stop",
+            color="orange",
+            visible=False,
+            hint="Stop the robot where it is and let another browser take control",
+        )
         self.rec_light = gui.add_markdown("", visible=False)
         self.take.on_click(ctx.guard(lambda _: ctx.studio.take_control(ctx.client_id)))
         self.release.on_click(ctx.guard(lambda _: ctx.studio.release_control(ctx.client_id)))
@@ -29,8 +34,10 @@ class ControlPanel:
             return
         self._last = key
         if holder == me:
-            text = ("**You are operating the robot.** Drag the arrows (move) and rings (turn) at each gripper; "
-                    "dragging anywhere else turns the view.")
+            text = (
+                "**You are operating the robot.** Drag the arrows (move) and rings (turn) at each gripper; "
+                "dragging anywhere else turns the view."
+            )
         elif holder is None:
             text = "Nobody is operating the robot. Press **Take control** to drive it; until then you are watching."
         else:

@@ -26,8 +26,10 @@ def pending_line(p) -> str:
     """One pending save, above its progress bar."""
     what = "saving" if p.saving else "queued"
     eta = f"ETA {_duration(p.eta_s)}" if p.saving or p.eta_s is not None else ""
-    return (f"`{p.dataset}` stopped episode {p.name} ({what}): {p.frames_done}/{p.frames_total} frames"
-            f"{', ' + eta if eta else ''}  \n_{p.instruction[:70]}_")
+    return (
+        f"`{p.dataset}` stopped episode {p.name} ({what}): {p.frames_done}/{p.frames_total} frames"
+        f"{', ' + eta if eta else ''}  \n_{p.instruction[:70]}_"
+    )
 
 
 def datasets_markdown(summaries, pending=()) -> str:
@@ -40,8 +42,11 @@ def datasets_markdown(summaries, pending=()) -> str:
         return "_No datasets yet: record an episode._"
     ok = [d for d in summaries if not d.broken]
     rows = ["| dataset | robot | episodes | frames | success | saving |", "|---|---|---|---|---|---|"]
-    rows += [f"| `{d.name}` | {d.robot} | {d.total_episodes} | {d.total_frames} | {100 * d.success_rate:.0f}% "
-             f"| {waiting.get(d.name, '')} |" for d in ok]
+    rows += [
+        f"| `{d.name}` | {d.robot} | {d.total_episodes} | {d.total_frames} | {100 * d.success_rate:.0f}% "
+        f"| {waiting.get(d.name, '')} |"
+        for d in ok
+    ]
     text = "\n".join(rows) if ok else "_No readable datasets._"
     broken = [f"- &#9888; `{d.name}` is **broken**: {d.reason[:200]}" for d in summaries if d.broken]
     return text + ("\n\n" + "\n".join(broken) if broken else "")
@@ -55,11 +60,15 @@ def episodes_markdown(summary) -> str:
     by_text: dict[str, list[int]] = {}
     for e in summary.episodes:
         tags = ", ".join(e.tags)
-        rows.append(f"| {e.index} | {e.length} | {e.progress:.0f}% | {'yes' if e.success else 'no'} | "
-                    f"{tags[:24] + '…' if len(tags) > 25 else tags} |")
+        rows.append(
+            f"| {e.index} | {e.length} | {e.progress:.0f}% | {'yes' if e.success else 'no'} | "
+            f"{tags[:24] + '…' if len(tags) > 25 else tags} |"
+        )
         by_text.setdefault(e.instruction, []).append(e.index)
-    texts = "".join(f"\n- ep {', '.join(map(str, eps[:8]))}{'…' if len(eps) > 8 else ''}: _{text[:90]}_"
-                    for text, eps in by_text.items())
+    texts = "".join(
+        f"\n- ep {', '.join(map(str, eps[:8]))}{'…' if len(eps) > 8 else ''}: _{text[:90]}_"
+        for text, eps in by_text.items()
+    )
     stats = ""
     if summary.episodes:
         n = len(summary.episodes)
@@ -141,6 +150,8 @@ class DatasetsPanel:
     def _open(self) -> None:
         d = self.selected()
         if d is None:
-            self.ctx.notify("Nothing to open", "pick a dataset first (record one, or press Refresh list)", color="yellow")
+            self.ctx.notify(
+                "Nothing to open", "pick a dataset first (record one, or press Refresh list)", color="yellow"
+            )
             return
         self.on_select(d.name, int(self.episode.value))

@@ -17,17 +17,38 @@ class RecordingPanel:
         self.ctx = ctx
         studio = ctx.studio
         gui = ctx.client.gui
-        self.dataset = gui.add_text("Dataset", initial_value="",
-                                    hint="empty: <robot>_<task>, e.g. aloha_block_sorting; a name that exists gets the new episodes added")
-        self.start = gui.add_button("Start recording", icon="player-record", color="red",
-                                    hint="Resets the scene to this seed's start layout (arms go home), then records")
-        self.after = gui.add_dropdown("After Stop & save", AFTER_STOP, initial_value=AFTER_STOP[0],
-                                      hint="what the scene does once an episode is saved")
-        self.stop = gui.add_button("Stop & save", icon="player-stop", visible=False,
-                                   hint="Saves the episode in the background, then applies 'After Stop & save'")
-        self.discard = gui.add_button("Discard", icon="trash", visible=False, hint="Drops the episode; the scene stays as it is")
-        self.rerecord = gui.add_button("Re-record", icon="rotate", visible=False,
-                                       hint="Drops the episode and starts again from this seed's start layout")
+        self.dataset = gui.add_text(
+            "Dataset",
+            initial_value="",
+            hint="empty: <robot>_<task>, e.g. aloha_block_sorting; a name that exists gets the new episodes added",
+        )
+        self.start = gui.add_button(
+            "Start recording",
+            icon="player-record",
+            color="red",
+            hint="Resets the scene to this seed's start layout (arms go home), then records",
+        )
+        self.after = gui.add_dropdown(
+            "After Stop & save",
+            AFTER_STOP,
+            initial_value=AFTER_STOP[0],
+            hint="what the scene does once an episode is saved",
+        )
+        self.stop = gui.add_button(
+            "Stop & save",
+            icon="player-stop",
+            visible=False,
+            hint="Saves the episode in the background, then applies 'After Stop & save'",
+        )
+        self.discard = gui.add_button(
+            "Discard", icon="trash", visible=False, hint="Drops the episode; the scene stays as it is"
+        )
+        self.rerecord = gui.add_button(
+            "Re-record",
+            icon="rotate",
+            visible=False,
+            hint="Drops the episode and starts again from this seed's start layout",
+        )
         self.info = gui.add_markdown("")
         self.start.on_click(ctx.guard(lambda _: self._start()))
         self.stop.on_click(ctx.guard(lambda _: self._stop()))
@@ -38,15 +59,19 @@ class RecordingPanel:
     def _start(self) -> None:
         studio = self.ctx.studio
         name = studio.start_recording(self.ctx.client_id, self.dataset.value.strip() or None)
-        self.ctx.notify("Recording", f"into {name!r}: the scene was reset to seed {studio.spec.seed}'s start layout "
-                                     "(arms home)", seconds=5.0)
+        self.ctx.notify(
+            "Recording",
+            f"into {name!r}: the scene was reset to seed {studio.spec.seed}'s start layout (arms home)",
+            seconds=5.0,
+        )
 
     def _stop(self) -> None:
         keep = self.after.value == AFTER_STOP[1]
         record = self.ctx.studio.stop_recording(self.ctx.client_id, next_seed=not keep)
         scene = "the scene is kept as it is" if keep else f"new layout: seed {self.ctx.studio.spec.seed}"
-        self.ctx.notify("Saving", f"episode queued for {record.dataset!r}; {scene}. The next episode can start now.",
-                        seconds=5.0)
+        self.ctx.notify(
+            "Saving", f"episode queued for {record.dataset!r}; {scene}. The next episode can start now.", seconds=5.0
+        )
 
     def _discard(self) -> None:
         n = self.ctx.studio.discard_recording(self.ctx.client_id)

@@ -37,7 +37,9 @@ class ReviewPanel:
         # folder explicitly, or viser appends them wherever that thread last added GUI (another tab).
         self.curve_folder = gui.add_folder("Curves")
         with self.curve_folder:
-            self.curve_group = gui.add_dropdown("Action dims", tuple(CURVE_GROUPS), initial_value=tuple(CURVE_GROUPS)[0])
+            self.curve_group = gui.add_dropdown(
+                "Action dims", tuple(CURVE_GROUPS), initial_value=tuple(CURVE_GROUPS)[0]
+            )
         self.curves = None
         self.state_curves = None
         self._cursor_at = -1
@@ -58,7 +60,9 @@ class ReviewPanel:
         from app.recording import ReviewScene
 
         ctx = self.ctx
-        note = ctx.client.add_notification("Loading", f"{dataset} episode {episode}…", loading=True, with_close_button=False)
+        note = ctx.client.add_notification(
+            "Loading", f"{dataset} episode {episode}…", loading=True, with_close_button=False
+        )
         try:
             review = ctx.studio.review(dataset, episode)
         finally:
@@ -66,9 +70,8 @@ class ReviewPanel:
         self.unload()
         self.review = review
         ann = review.annotation
-        self.title.content = (
-            f"**{dataset}** episode {episode}: {review.num_frames} frames at {review.fps} fps"
-            + (f"  \n_{ann.instruction}_" if ann else "  \n_(not annotated)_")
+        self.title.content = f"**{dataset}** episode {episode}: {review.num_frames} frames at {review.fps} fps" + (
+            f"  \n_{ann.instruction}_" if ann else "  \n_(not annotated)_"
         )
         self.frame.max = max(review.num_frames - 1, 1)
         self.frame.value = 0
@@ -80,8 +83,9 @@ class ReviewPanel:
         if ann is not None:
             self.scene = ReviewScene(ann.robot, ann.task, ann.seed or 0, review.fps)
             xpos, xquat = self.scene.show(review.physics_at(0))
-            self.mirror = SceneMirror(ctx.client.scene, self.scene.env.model, xpos, xquat, root="/review",
-                                      atomic=ctx.client.atomic)
+            self.mirror = SceneMirror(
+                ctx.client.scene, self.scene.env.model, xpos, xquat, root="/review", atomic=ctx.client.atomic
+            )
             self.on_live(False)
         self._plot()
         self._rubric()
@@ -129,15 +133,20 @@ class ReviewPanel:
                 ("action", r.action, r.action_names, dims),
                 ("state (left arm joints)", r.state, r.state_names, sdims),
             ):
-                charts.append(gui.add_uplot(
-                    (t, *(values[:, d].astype(float) for d in cols)),
-                    (uplot.Series(label="frame"), *(uplot.Series(label=names[d], stroke=c, width=1.5)
-                                                    for d, c in zip(cols, _COLORS))),
-                    title=title, aspect=1.6,
-                    # Frames, not the default UNIX-time axis ("12:00am 1/1/70").
-                    scales={"x": uplot.Scale(time=False)},
-                    axes=self._axes(frame),
-                ))
+                charts.append(
+                    gui.add_uplot(
+                        (t, *(values[:, d].astype(float) for d in cols)),
+                        (
+                            uplot.Series(label="frame"),
+                            *(uplot.Series(label=names[d], stroke=c, width=1.5) for d, c in zip(cols, _COLORS)),
+                        ),
+                        title=title,
+                        aspect=1.6,
+                        # Frames, not the default UNIX-time axis ("12:00am 1/1/70").
+                        scales={"x": uplot.Scale(time=False)},
+                        axes=self._axes(frame),
+                    )
+                )
         self.curves, self.state_curves = charts
         self._cursor_at = frame
 
@@ -153,11 +162,23 @@ class ReviewPanel:
         return (
             uplot.Axis(scale="x", side=2, label="frame"),
             uplot.Axis(scale="y", side=3),
-            uplot.Axis(scale="x", side=0, splits=splits, values=tuple(f"{k * every:g} s" for k in range(len(splits))),
-                       grid=uplot.Axis_Grid(show=False)),
-            uplot.Axis(scale="x", side=0, splits=(float(frame),), values=(f"frame {frame}",), stroke="#e03131",
-                       size=18, grid=uplot.Axis_Grid(show=True, stroke="#e03131", width=1.5),
-                       ticks=uplot.Axis_Ticks(show=False)),
+            uplot.Axis(
+                scale="x",
+                side=0,
+                splits=splits,
+                values=tuple(f"{k * every:g} s" for k in range(len(splits))),
+                grid=uplot.Axis_Grid(show=False),
+            ),
+            uplot.Axis(
+                scale="x",
+                side=0,
+                splits=(float(frame),),
+                values=(f"frame {frame}",),
+                stroke="#e03131",
+                size=18,
+                grid=uplot.Axis_Grid(show=True, stroke="#e03131", width=1.5),
+                ticks=uplot.Axis_Ticks(show=False),
+            ),
         )
 
     def _move_cursor(self, frame: int, force: bool = False) -> None:

@@ -35,8 +35,11 @@ def checkpoint_choices(data_dir: Path) -> list[str]:
     for run in sorted(p for p in runs.iterdir() if p.is_dir()):
         if is_run_dir(run) and any((run / "checkpoints").glob(f"step_*/{TRAINER_FILE}")):
             found.append(str(run.relative_to(data_dir)))
-            found += [str(c.relative_to(data_dir)) for c in sorted((run / "checkpoints").glob("step_*"))
-                      if (c / TRAINER_FILE).is_file()]
+            found += [
+                str(c.relative_to(data_dir))
+                for c in sorted((run / "checkpoints").glob("step_*"))
+                if (c / TRAINER_FILE).is_file()
+            ]
     return found
 
 
@@ -132,8 +135,14 @@ class RolloutsPanel:
 
         studio = self.ctx.studio
         ins = studio.env.instruction
-        meta = EpisodeMeta(dataset=eval_dataset_name(self.task.value), spec=studio.spec, instruction=instruction,
-                           paraphrases=tuple(ins.paraphrases), step_instructions=tuple(ins.steps), source="rollout")
+        meta = EpisodeMeta(
+            dataset=eval_dataset_name(self.task.value),
+            spec=studio.spec,
+            instruction=instruction,
+            paraphrases=tuple(ins.paraphrases),
+            step_instructions=tuple(ins.steps),
+            source="rollout",
+        )
         with studio.loop.exclusive():
             studio.recording.start(meta, studio.schema())
 
@@ -167,9 +176,15 @@ class RolloutsPanel:
             raise AppError("an evaluation is running already")
         studio = self.ctx.studio
         path = resolve_choice(studio.data_dir, self.checkpoint.value)
-        cfg = EvalConfig(checkpoint=str(path), tasks=(self.task.value,), episodes=int(self.eval_episodes.value),
-                         robot=studio.spec.robot, seed=int(self.seed.value), image_size=tuple(studio.config.image_size),
-                         smooth=bool(self.smooth.value))
+        cfg = EvalConfig(
+            checkpoint=str(path),
+            tasks=(self.task.value,),
+            episodes=int(self.eval_episodes.value),
+            robot=studio.spec.robot,
+            seed=int(self.seed.value),
+            image_size=tuple(studio.config.image_size),
+            smooth=bool(self.smooth.value),
+        )
         run = path if (path / "latest").is_file() else path.parents[1]
         out = run / "eval" / f"{self.task.value}_{time.strftime('%Y%m%d-%H%M%S')}.json"
         self._eval_job = launch_eval(cfg, out)
@@ -211,8 +226,9 @@ class RolloutsPanel:
         scene = self.ctx.client.scene
         for arm, pts in zip(("left", "right"), paths):
             if len(pts) >= 2:
-                scene.add_spline_catmull_rom(f"/rollout/chunk_{arm}", np.asarray(pts, dtype=np.float32),
-                                             color=CHUNK_COLORS[arm], thickness=0.004)
+                scene.add_spline_catmull_rom(
+                    f"/rollout/chunk_{arm}", np.asarray(pts, dtype=np.float32), color=CHUNK_COLORS[arm], thickness=0.004
+                )
 
     def _refresh_eval(self) -> None:
         job = self._eval_job

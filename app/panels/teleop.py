@@ -16,8 +16,10 @@ from sim.action_space import ARMS
 # Big, thick handles: a thin one is easy to miss, and a missed drag turns the camera instead.
 GIZMO_SCALE = 0.26
 GIZMO_LINE_WIDTH = 6.0
-GIZMO_HINT = ("**Move an arm:** drag the coloured arrows (slide) or rings (turn) at its gripper. "
-              "Dragging anywhere else turns the view; scroll to zoom. Press **Take control** first.")
+GIZMO_HINT = (
+    "**Move an arm:** drag the coloured arrows (slide) or rings (turn) at its gripper. "
+    "Dragging anywhere else turns the view; scroll to zoom. Press **Take control** first."
+)
 DRIVE_HZ = 10.0
 DRIVE_SPEED = 0.25  # m/s
 TURN_SPEED = 0.6  # rad/s
@@ -51,7 +53,9 @@ class TeleopPanel:
         self.grippers = {}
         with gui.add_folder("Grippers"):
             for arm in ARMS:
-                s = gui.add_slider(f"{arm} gripper", min=0.0, max=1.0, step=0.01, initial_value=1.0, hint="0 closed, 1 open")
+                s = gui.add_slider(
+                    f"{arm} gripper", min=0.0, max=1.0, step=0.01, initial_value=1.0, hint="0 closed, 1 open"
+                )
                 s.on_update(ctx.user_guard(lambda ev, arm=arm: studio.set_gripper(ctx.client_id, arm, ev.target.value)))
                 b = gui.add_button_group(f"{arm} hand", ("Open", "Close"))
                 b.on_click(ctx.guard(lambda ev, arm=arm, s=s: self._grip_button(arm, s, ev.target.value)))

@@ -112,11 +112,27 @@ def eval_figure(curve: dict):
     xs = [p["minutes"] for p in points]
     steps = [p["step"] for p in points]
     fig = go.Figure()
-    fig.add_trace(go.Scatter(x=xs, y=[p["progress"] for p in points], mode="lines+markers", name="task progress",
-                             customdata=steps, hovertemplate="step %{customdata}<br>%{x:.1f} min<br>%{y:.1f}%"))
-    fig.add_trace(go.Scatter(x=xs, y=[100 * p["success_rate"] for p in points], mode="lines+markers",
-                             name="success", line=dict(dash="dot"), customdata=steps,
-                             hovertemplate="step %{customdata}<br>%{x:.1f} min<br>%{y:.0f}% success"))
+    fig.add_trace(
+        go.Scatter(
+            x=xs,
+            y=[p["progress"] for p in points],
+            mode="lines+markers",
+            name="task progress",
+            customdata=steps,
+            hovertemplate="step %{customdata}<br>%{x:.1f} min<br>%{y:.1f}%",
+        )
+    )
+    fig.add_trace(
+        go.Scatter(
+            x=xs,
+            y=[100 * p["success_rate"] for p in points],
+            mode="lines+markers",
+            name="success",
+            line=dict(dash="dot"),
+            customdata=steps,
+            hovertemplate="step %{customdata}<br>%{x:.1f} min<br>%{y:.0f}% success",
+        )
+    )
     seeds = curve.get("seeds") or [0, 0]
     title = f"held-out {curve.get('task') or 'task'} progress (seeds {seeds[0]}-{seeds[1]})"
     fig.update_layout(title=title, height=260, margin=dict(l=40, r=10, t=36, b=30), legend=dict(orientation="h"))
@@ -139,8 +155,9 @@ def eval_markdown(curve: dict, now: float | None = None) -> str:
     pending = curve.get("pending")
     if pending:
         age = _duration(max(0.0, (now or time.time()) - float(pending["started"])))
-        lines.append(f"_Evaluating `{pending['checkpoint']}` on {curve.get('episodes')} held-out layouts "
-                     f"(running {age})._")
+        lines.append(
+            f"_Evaluating `{pending['checkpoint']}` on {curve.get('episodes')} held-out layouts (running {age})._"
+        )
     elif not curve["points"] and not curve["errors"]:
         lines.append("_The first evaluation starts when the first checkpoint is saved._")
     for e in curve["errors"][-2:]:
@@ -199,9 +216,11 @@ def job_markdown(job: Job | None) -> str:
     eta = job.eta_seconds()
     budget = f" (or {job.budget_s / 60:g} min)" if job.budget_s else ""
     policy = "ACT (LeRobot)" if job.policy == "act" else "Wall-OSS"
-    lines = [f"**{job.name}** (job {job.id}, {policy}) — **{job.status}**, step {job.step}/{job.total_steps}{budget}"
-             + (f", ETA {_duration(eta)}" if eta is not None else ""),
-             f"run folder: `{job.run_dir}`"]
+    lines = [
+        f"**{job.name}** (job {job.id}, {policy}) — **{job.status}**, step {job.step}/{job.total_steps}{budget}"
+        + (f", ETA {_duration(eta)}" if eta is not None else ""),
+        f"run folder: `{job.run_dir}`",
+    ]
     if job.error and job.status == "failed":
         lines.append(f"```\n{job.error[-1500:]}\n```")
     return "\n\n".join(lines)
@@ -232,37 +251,80 @@ class TrainPanel:
             self.dataset_box = gui.add_folder("Datasets")
             self.dataset_checks: dict[str, viser.GuiCheckboxHandle] = {}
             self.rescan_btn = gui.add_button("Rescan datasets", icon="refresh")
-            self.policy = gui.add_dropdown("Policy", tuple(POLICY_LABELS), initial_value="Wall-OSS",
-                                           hint="Wall-OSS, or LeRobot's ACT trained from scratch as a baseline")
+            self.policy = gui.add_dropdown(
+                "Policy",
+                tuple(POLICY_LABELS),
+                initial_value="Wall-OSS",
+                hint="Wall-OSS, or LeRobot's ACT trained from scratch as a baseline",
+            )
             self.name = gui.add_text("Name", "", hint="empty: <preset or act>-<date>")
             self.preset = gui.add_dropdown("Preset", WallOSSConfig.presets(), initial_value="debug")
             self.init = gui.add_dropdown("Init checkpoint", (NONE,), initial_value=NONE)
             self.init_stats = gui.add_dropdown(
-                "Init stats", ("release", "dataset"), initial_value="release",
-                hint="a released Wall-OSS-0.5 init: start from its q01/q99 normalisation, or this data's")
+                "Init stats",
+                ("release", "dataset"),
+                initial_value="release",
+                hint="a released Wall-OSS-0.5 init: start from its q01/q99 normalisation, or this data's",
+            )
             self.steps = gui.add_number("Steps", 1000, min=1, max=MAX_STEPS, step=1, hint=f"1 to {MAX_STEPS:,}")
             self.lr = gui.add_text("Learning rate", "5e-5", hint=f"{MIN_LR:g} to {MAX_LR:g}; fine-tuning: 1e-5 to 1e-4")
             self.batch = gui.add_number("Batch size", 8, min=1, max=MAX_BATCH, step=1, hint=f"1 to {MAX_BATCH}")
-            self.save_every = gui.add_number("Save every", 500, min=1, max=MAX_STEPS, step=1,
-                                             hint="a checkpoint every N steps (at most Steps); the last step is always saved")
+            self.save_every = gui.add_number(
+                "Save every",
+                500,
+                min=1,
+                max=MAX_STEPS,
+                step=1,
+                hint="a checkpoint every N steps (at most Steps); the last step is always saved",
+            )
             self.minutes = gui.add_number(
-                "Time budget (min)", 0.0, min=0.0, max=MAX_MINUTES, step=1.0,
-                hint="ACT stops at this many minutes or at Steps, whichever comes first; 0: Steps only")
-            self.save_minutes = gui.add_number("Save every (min)", 5.0, min=0.0, max=MAX_MINUTES, step=0.5,
-                                               hint="ACT: a checkpoint every N minutes (0: only at the end)")
+                "Time budget (min)",
+                0.0,
+                min=0.0,
+                max=MAX_MINUTES,
+                step=1.0,
+                hint="ACT stops at this many minutes or at Steps, whichever comes first; 0: Steps only",
+            )
+            self.save_minutes = gui.add_number(
+                "Save every (min)",
+                5.0,
+                min=0.0,
+                max=MAX_MINUTES,
+                step=0.5,
+                hint="ACT: a checkpoint every N minutes (0: only at the end)",
+            )
             self.strategy = gui.add_dropdown("Strategy", TrainJobSpec.STRATEGIES, initial_value="co-training")
             self.tokenizer = gui.add_dropdown("Action tokenizer", ("rvq", "fast"), initial_value="rvq")
-            self.loss = gui.add_dropdown("Flow loss", ("action", "velocity"), initial_value="action",
-                                         hint="action: Action-Space Supervision; velocity: plain flow matching")
-            self.eval_on = gui.add_checkbox("Evaluate during training", False,
-                                            hint="score each newest checkpoint on held-out layouts in the background")
-            self.eval_task = gui.add_dropdown("Eval task", tasks, initial_value=tasks[0],
-                                              hint="the task the held-out rollouts are scored on")
+            self.loss = gui.add_dropdown(
+                "Flow loss",
+                ("action", "velocity"),
+                initial_value="action",
+                hint="action: Action-Space Supervision; velocity: plain flow matching",
+            )
+            self.eval_on = gui.add_checkbox(
+                "Evaluate during training",
+                False,
+                hint="score each newest checkpoint on held-out layouts in the background",
+            )
+            self.eval_task = gui.add_dropdown(
+                "Eval task", tasks, initial_value=tasks[0], hint="the task the held-out rollouts are scored on"
+            )
             self.eval_episodes = gui.add_number(
-                "Held-out episodes", 10, min=1, max=MAX_EVAL_EPISODES, step=1,
-                hint=f"layout seeds 0..N-1 (demos use 1000+); 1 to {MAX_EVAL_EPISODES}")
-            self.eval_every = gui.add_number("Eval every (min)", 5.0, min=0.0, max=MAX_MINUTES, step=0.5,
-                                             hint="at least this long between two evaluations (one runs at a time)")
+                "Held-out episodes",
+                10,
+                min=1,
+                max=MAX_EVAL_EPISODES,
+                step=1,
+                hint=f"layout seeds 0..N-1 (demos use 1000+); 1 to {MAX_EVAL_EPISODES}",
+            )
+            self.eval_every = gui.add_number(
+                "Eval every (min)",
+                5.0,
+                min=0.0,
+                max=MAX_MINUTES,
+                step=0.5,
+                hint="at least this long between two evaluations (one runs at a time)",
+            )
             self.launch_btn = gui.add_button("Launch", icon="player-play", color="green")
         with gui.add_folder("Jobs"):
             self.job = gui.add_dropdown("Job", (NONE,), initial_value=NONE)
@@ -270,16 +332,22 @@ class TrainPanel:
             self.status = gui.add_markdown("")
             self.cancel_btn = gui.add_button("Cancel job", icon="player-stop", color="red")
             self.loss_plot = gui.add_plotly(figure([], LOSS_KEYS, "loss terms", log_y=True), aspect=1.6)
-            self.eval_plot = gui.add_plotly(eval_figure({"points": []}), aspect=1.6,
-                                            visible=False)
+            self.eval_plot = gui.add_plotly(eval_figure({"points": []}), aspect=1.6, visible=False)
             self.eval_note = gui.add_markdown("", visible=False)
             self.lr_plot = gui.add_plotly(figure([], ("lr", "grad_norm"), "learning rate / grad norm"), aspect=1.6)
             self.share_plot = gui.add_plotly(figure([], SHARE_KEYS, "VL-backbone gradient share"), aspect=1.6)
             self.share_note = gui.add_markdown("")
             self.checkpoints = gui.add_markdown("")
             self.log = gui.add_markdown("")
-        self._wall_only = (self.preset, self.init, self.init_stats, self.save_every, self.strategy, self.tokenizer,
-                           self.loss)
+        self._wall_only = (
+            self.preset,
+            self.init,
+            self.init_stats,
+            self.save_every,
+            self.strategy,
+            self.tokenizer,
+            self.loss,
+        )
         self._act_only = (self.minutes, self.save_minutes)
         self._eval_fields = (self.eval_task, self.eval_episodes, self.eval_every)
         self._eval_task_chosen = False  # until the user picks one, the eval task follows the ticked datasets
@@ -355,20 +423,35 @@ class TrainPanel:
             raise AppError(f"learning rate {self.lr.value!r} is not a number") from None
         evaluation = {}
         if self.eval_on.value:
-            evaluation = dict(eval_task=self.eval_task.value, eval_episodes=_whole(self.eval_episodes.value),
-                              eval_every_minutes=_number(self.eval_every.value, "eval every (min)"))
-        common = dict(datasets=chosen, name=self.name.value.strip(), steps=_whole(self.steps.value), lr=lr,
-                      batch_size=_whole(self.batch.value), **evaluation)
+            evaluation = dict(
+                eval_task=self.eval_task.value,
+                eval_episodes=_whole(self.eval_episodes.value),
+                eval_every_minutes=_number(self.eval_every.value, "eval every (min)"),
+            )
+        common = dict(
+            datasets=chosen,
+            name=self.name.value.strip(),
+            steps=_whole(self.steps.value),
+            lr=lr,
+            batch_size=_whole(self.batch.value),
+            **evaluation,
+        )
         if self.policy_name == "act":
             # 0 in either minutes field means "not set": the run ends at Steps / saves only at its end.
             minutes = _number(self.minutes.value, "time budget (min)")
             save_minutes = _number(self.save_minutes.value, "save every (min)")
-            return TrainJobSpec(policy="act", minutes=minutes or None, save_every_minutes=save_minutes or None,
-                                **common)
+            return TrainJobSpec(
+                policy="act", minutes=minutes or None, save_every_minutes=save_minutes or None, **common
+            )
         return TrainJobSpec(
-            preset=self.preset.value, save_every=_whole(self.save_every.value),
-            init=None if self.init.value == NONE else self.init.value, init_stats=self.init_stats.value,
-            strategy=self.strategy.value, tokenizer=self.tokenizer.value, loss=self.loss.value, **common,
+            preset=self.preset.value,
+            save_every=_whole(self.save_every.value),
+            init=None if self.init.value == NONE else self.init.value,
+            init_stats=self.init_stats.value,
+            strategy=self.strategy.value,
+            tokenizer=self.tokenizer.value,
+            loss=self.loss.value,
+            **common,
         )
 
     # -- actions ---------------------------------------------------------------------------------

@@ -60,7 +60,9 @@ class AnnotationEditor:
         ann = self.get(episode)
         start, end = int(start), int(end)
         if not 0 <= start < end <= ann.num_frames:
-            raise AppError(f"segment [{start}, {end}) must satisfy 0 <= start < end <= {ann.num_frames} (episode length)")
+            raise AppError(
+                f"segment [{start}, {end}) must satisfy 0 <= start < end <= {ann.num_frames} (episode length)"
+            )
         seg = _ann().Segment(text, start, end)
         segs = sorted((*ann.segments, seg), key=lambda s: (s.start, s.end))
         return self._update(episode, segments=tuple(segs))
@@ -82,7 +84,9 @@ class AnnotationEditor:
         try:
             return [s.key for s in get_task(ann.task).steps]
         except Exception:  # noqa: BLE001 - a task that no longer exists: fall back to what was recorded
-            return [m.key for m in ann.rubric] + [k for k in ann.rubric_overrides if k not in {m.key for m in ann.rubric}]
+            return [m.key for m in ann.rubric] + [
+                k for k in ann.rubric_overrides if k not in {m.key for m in ann.rubric}
+            ]
 
     def set_override(self, episode: int, key: str, scored: bool | None, note: str = ""):
         """Human verdict on one rubric item; ``None`` removes it (the sim's score applies again)."""

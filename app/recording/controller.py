@@ -112,8 +112,9 @@ def _spec_of(pending) -> EnvSpec | None:
 class RecordingController:
     """Start / add / stop / discard episodes; thread-safety is the caller's (the studio holds the loop lock)."""
 
-    def __init__(self, data_dir: Path, vcodec: str = DEFAULT_CODEC, write_mcap: bool = True,
-                 render_workers: int | None = None) -> None:
+    def __init__(
+        self, data_dir: Path, vcodec: str = DEFAULT_CODEC, write_mcap: bool = True, render_workers: int | None = None
+    ) -> None:
         self.data_dir = Path(data_dir)
         self.vcodec = vcodec
         self.write_mcap = write_mcap
@@ -137,10 +138,15 @@ class RecordingController:
             rec = self._recorders.get(name)
             if rec is not None:
                 if rec.schema != schema:
-                    diff = [f for f in ("robot", "fps", "cameras", "image_size")
-                            if getattr(rec.schema, f) != getattr(schema, f)]
-                    raise AppError(f"dataset {name!r} was recorded with a different setup "
-                                   f"({', '.join(diff) or 'state layout'}); pick another dataset name")
+                    diff = [
+                        f
+                        for f in ("robot", "fps", "cameras", "image_size")
+                        if getattr(rec.schema, f) != getattr(schema, f)
+                    ]
+                    raise AppError(
+                        f"dataset {name!r} was recorded with a different setup "
+                        f"({', '.join(diff) or 'state layout'}); pick another dataset name"
+                    )
                 return rec
 
             def render_pending(pending):
@@ -148,7 +154,11 @@ class RecordingController:
                 return None if spec is None else _SaveRenderer(self.pool, _scene(spec, schema))
 
             rec = Recorder.open(
-                self.data_dir, name, schema, vcodec=self.vcodec, write_mcap=self.write_mcap,
+                self.data_dir,
+                name,
+                schema,
+                vcodec=self.vcodec,
+                write_mcap=self.write_mcap,
                 render_pending=render_pending,
             )
             self._recorders[name] = rec
@@ -200,9 +210,11 @@ class RecordingController:
     def is_busy(self, name: str) -> bool:
         """Whether the studio is writing to ``name`` right now (the browser shows it as 'saving')."""
         rec = self._recorders.get(name)
-        return (self.active is not None and self.active.dataset == name) or any(
-            s.dataset == name and s.state == "saving" for s in self.saves
-        ) or (rec is not None and bool(rec.progress()))
+        return (
+            (self.active is not None and self.active.dataset == name)
+            or any(s.dataset == name and s.state == "saving" for s in self.saves)
+            or (rec is not None and bool(rec.progress()))
+        )
 
     def pending_saves(self, now: float | None = None) -> list[PendingSave]:
         """Every queued save of every dataset, in queue order per dataset, with an ETA each.
@@ -219,8 +231,11 @@ class RecordingController:
                 rate = p.rate(now) or rate or rec.last_rate
                 ahead += p.frames_total - p.frames_done
                 eta = ahead / rate if rate else None
-                out.append(PendingSave(name, p.source, p.instruction, p.frames_done, p.frames_total,
-                                       p.started_at is not None, eta))
+                out.append(
+                    PendingSave(
+                        name, p.source, p.instruction, p.frames_done, p.frames_total, p.started_at is not None, eta
+                    )
+                )
         return out
 
     # -- episodes ----------------------------------------------------------------------------------
@@ -266,7 +281,8 @@ class RecordingController:
             success=bool(success),
         )
         future = rec.save_episode_async(
-            ann, render=_SaveRenderer(self.pool, _scene(meta.spec, rec.schema)),
+            ann,
+            render=_SaveRenderer(self.pool, _scene(meta.spec, rec.schema)),
             context={"spec": dataclasses.asdict(meta.spec)},
         )
         record = SaveRecord(meta.dataset, future)
@@ -323,4 +339,3 @@ class RecordingController:
                 log.exception("closing a recorder failed")
         self.pool.close()
         self.active = None
-

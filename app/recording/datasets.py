@@ -104,9 +104,7 @@ def summarize(root: Path) -> DatasetSummary:
     for i, n in sorted(lengths.items()):
         if i in ann:
             a = ann.get(i)
-            episodes.append(
-                EpisodeSummary(i, n, a.instruction, a.effective_progress(), a.success, a.source, a.tags)
-            )
+            episodes.append(EpisodeSummary(i, n, a.instruction, a.effective_progress(), a.success, a.source, a.tags))
         else:
             episodes.append(EpisodeSummary(i, n, "", 0.0, False, "unknown", (), annotated=False))
     cams = tuple(k.split(".", 2)[2] for k in info["features"] if k.startswith("observation.images."))

@@ -93,13 +93,15 @@ class EpisodeReview:
         for key in keys:
             m = auto.get(key)
             o = self.annotation.rubric_overrides.get(key)
-            out.append({
-                "key": key,
-                "points": (o.points if o else m.points),
-                "frame": m.frame if m else None,
-                "auto": m is not None,
-                "human": None if o is None else o.scored,
-            })
+            out.append(
+                {
+                    "key": key,
+                    "points": (o.points if o else m.points),
+                    "frame": m.frame if m else None,
+                    "auto": m is not None,
+                    "human": None if o is None else o.scored,
+                }
+            )
         return out
 
 

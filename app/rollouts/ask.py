@@ -31,8 +31,14 @@ def draw_groundings(image: np.ndarray, groundings, model_size: tuple[int, int]) 
         if g.kind == "point":
             cv2.circle(out, (round(c[0] * sx), round(c[1] * sy)), 3 * thick, POINT_COLOR, -1, cv2.LINE_AA)
         else:
-            cv2.rectangle(out, (round(c[0] * sx), round(c[1] * sy)), (round(c[2] * sx), round(c[3] * sy)),
-                          BOX_COLOR, thick, cv2.LINE_AA)
+            cv2.rectangle(
+                out,
+                (round(c[0] * sx), round(c[1] * sy)),
+                (round(c[2] * sx), round(c[3] * sy)),
+                BOX_COLOR,
+                thick,
+                cv2.LINE_AA,
+            )
     return out
 
 
@@ -50,8 +56,13 @@ def annotate_answer(text: str, images: dict[str, np.ndarray], config) -> dict[st
     name, first = next(iter(images.items()))
     size = model_image_size(first.shape[0], first.shape[1], config)
     drawn = draw_groundings(first, groundings, size) if groundings else None
-    return {"text": text, "groundings": [{"kind": g.kind, "coords": list(g.coords)} for g in groundings],
-            "camera": name, "image": drawn, "grounding_error": error}
+    return {
+        "text": text,
+        "groundings": [{"kind": g.kind, "coords": list(g.coords)} for g in groundings],
+        "camera": name,
+        "image": drawn,
+        "grounding_error": error,
+    }
 
 
 def read_image(path: str | Path) -> np.ndarray:
@@ -61,8 +72,9 @@ def read_image(path: str | Path) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def ask_files(checkpoint: str, image_paths: list[str], question: str, max_new_tokens: int = 64,
-              out_dir: str | None = None) -> dict[str, Any]:
+def ask_files(
+    checkpoint: str, image_paths: list[str], question: str, max_new_tokens: int = 64, out_dir: str | None = None
+) -> dict[str, Any]:
     """``wall-studio ask``: images named by their file stems, the answer, and the annotated image if any."""
     from policy.inference import load_policy
 

@@ -43,12 +43,19 @@ def chunk_world_paths(event: ChunkEvent, view) -> list[np.ndarray] | None:
     if event.targets is None:
         return None
     bp, br = view.base_pose()
-    return [event.targets.pos[event.skipped:, i] @ br.T + bp for i in range(len(A.ARMS))]
+    return [event.targets.pos[event.skipped :, i] @ br.T + bp for i in range(len(A.ARMS))]
 
 
 class RolloutDriver:
-    def __init__(self, studio, checkpoint: str | Path, instruction: str | None = None, smooth: bool = True,
-                 threads: int = 1, timeout_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        studio,
+        checkpoint: str | Path,
+        instruction: str | None = None,
+        smooth: bool = True,
+        threads: int = 1,
+        timeout_s: float = 10.0,
+    ) -> None:
         self.studio = studio
         self.checkpoint = str(checkpoint)
         self.instruction = instruction
@@ -105,8 +112,9 @@ class RolloutDriver:
             s.steps, s.progress = r.steps, float(env.rubric.progress)
             s.faults, s.held_by = [f.to_dict() for f in r.faults[-5:]], r.latched.to_dict() if r.latched else None
         if r.done:
-            self._set(state="done", message=f"finished: progress {env.rubric.progress:.0f}%, "
-                                            f"success {env.rubric.success}")
+            self._set(
+                state="done", message=f"finished: progress {env.rubric.progress:.0f}%, success {env.rubric.success}"
+            )
         return target
 
     def _on_chunk(self, event: ChunkEvent) -> None:

@@ -84,9 +84,15 @@ class ChunkEvent:
     clipped: dict[str, float] = field(default_factory=dict)  # what safety saturated, by how much
 
     def to_dict(self) -> dict:
-        return {"obs_frame": self.obs_frame, "frame": self.frame, "latency_s": round(self.latency_s, 4),
-                "skipped": self.skipped, "timing": {k: round(float(v), 3) for k, v in self.timing.items()},
-                "rejected": self.fault.to_dict() if self.fault else None, "clipped": dict(self.clipped)}
+        return {
+            "obs_frame": self.obs_frame,
+            "frame": self.frame,
+            "latency_s": round(self.latency_s, 4),
+            "skipped": self.skipped,
+            "timing": {k: round(float(v), 3) for k, v in self.timing.items()},
+            "rejected": self.fault.to_dict() if self.fault else None,
+            "clipped": dict(self.clipped),
+        }
 
 
 def _clip_summary(chunks: list[ChunkEvent]) -> dict[str, dict[str, float]]:
@@ -101,10 +107,16 @@ def _clip_summary(chunks: list[ChunkEvent]) -> dict[str, dict[str, float]]:
 
 
 class Rollout:
-    def __init__(self, env, policy, config: RolloutConfig = RolloutConfig(), instruction: str | None = None,
-                 on_chunk: Callable[[ChunkEvent], None] | None = None,
-                 on_frame: Callable[[Any, A.WholeBodyTarget], None] | None = None,
-                 cameras: tuple[str, ...] | None = None) -> None:
+    def __init__(
+        self,
+        env,
+        policy,
+        config: RolloutConfig = RolloutConfig(),
+        instruction: str | None = None,
+        on_chunk: Callable[[ChunkEvent], None] | None = None,
+        on_frame: Callable[[Any, A.WholeBodyTarget], None] | None = None,
+        cameras: tuple[str, ...] | None = None,
+    ) -> None:
         self.env, self.policy, self.config = env, policy, config
         self.instruction = instruction or env.instruction.goal
         self.on_chunk, self.on_frame = on_chunk, on_frame
@@ -112,8 +124,10 @@ class Rollout:
         contract = meta.get("contract") or {}
         self.cameras = tuple(cameras or contract.get("cameras") or env.robot.cameras)
         # Render at the size the policy was trained on (a checkpoint records it), else the env's.
-        self.image_sizes = {c: tuple(contract["image_size"][c]) if c in (contract.get("image_size") or {})
-                            else env.image_size for c in self.cameras}
+        self.image_sizes = {
+            c: tuple(contract["image_size"][c]) if c in (contract.get("image_size") or {}) else env.image_size
+            for c in self.cameras
+        }
         model_h = int(meta.get("horizon") or 10**6)
         self.horizon = min(config.horizon or env.fps, model_h)
         self.max_steps = config.max_steps or env.task.max_steps
@@ -135,8 +149,7 @@ class Rollout:
     def observation(self) -> dict:
         env = self.env
         images = {c: env.render(c, height=self.image_sizes[c][0], width=self.image_sizes[c][1]) for c in self.cameras}
-        return {"images": images, "state": env.state(),
-                "instruction": self.instruction, "dof_mask": self.mask}
+        return {"images": images, "state": env.state(), "instruction": self.instruction, "dof_mask": self.mask}
 
     def _request(self) -> None:
         v = self.env.view
@@ -168,7 +181,9 @@ class Rollout:
         if not self.policy.alive:
             self._fault(Fault("worker_died", self.policy.exit_reason, frame), latch=True)
         elif time.perf_counter() - self.pending.t_obs > self.config.timeout_s:
-            self._fault(Fault("timeout", f"policy did not answer within {self.config.timeout_s:g} s", frame), latch=True)
+            self._fault(
+                Fault("timeout", f"policy did not answer within {self.config.timeout_s:g} s", frame), latch=True
+            )
 
     def _receive(self, timeout: float) -> None:
         msg = self.policy.poll(timeout)
@@ -182,8 +197,9 @@ class Rollout:
             return  # a stale reply (from before a fault) or another client's question
         self.pending = None
         if msg["type"] == "error":
-            self._fault(Fault("worker_error", f"policy error: {msg['message']}", self.env.frame),
-                        latch=msg.get("id") is None)
+            self._fault(
+                Fault("worker_error", f"policy error: {msg['message']}", self.env.frame), latch=msg.get("id") is None
+            )
             return
         latency = time.perf_counter() - req.t_obs
         planned = latency if self.config.latency_s is None or self.config.clock == "realtime" else self.config.latency_s
@@ -199,7 +215,9 @@ class Rollout:
         skipped = frame - req.obs_frame
         chunk = np.asarray(msg["actions"], dtype=np.float64)[: self.horizon]
         event = ChunkEvent(req.obs_frame, frame, latency, skipped, dict(msg.get("timing") or {}), None)
-        fault = check_chunk(chunk, frame) if chunk.ndim == 2 else Fault("worker_error", f"chunk shape {chunk.shape}", frame)
+        fault = (
+            check_chunk(chunk, frame) if chunk.ndim == 2 else Fault("worker_error", f"chunk shape {chunk.shape}", frame)
+        )
         if fault is None:
             try:
                 targets = chunk_targets(chunk, req.pose, self.mask, req.lift, req.head)

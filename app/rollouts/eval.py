@@ -124,14 +124,30 @@ def _episode(job: EpisodeJob, config: EvalConfig) -> dict[str, Any]:
 
     def on_tick(out: dict) -> None:
         for e in out["rubric_events"]:
-            timeline.append({"key": e.key, "points": e.points, "frame": e.frame, "time": e.time,
-                             "progress": float(env.rubric.progress)})
+            timeline.append(
+                {
+                    "key": e.key,
+                    "points": e.points,
+                    "frame": e.frame,
+                    "time": e.time,
+                    "progress": float(env.rubric.progress),
+                }
+            )
 
     t0 = time.perf_counter()
     policy = _episode_policy(job, env, config)
     try:
-        rollout = Rollout(env, policy, RolloutConfig(clock="virtual", smooth=config.smooth, horizon=config.horizon,
-                                                     max_steps=config.max_steps, latency_s=config.latency_s))
+        rollout = Rollout(
+            env,
+            policy,
+            RolloutConfig(
+                clock="virtual",
+                smooth=config.smooth,
+                horizon=config.horizon,
+                max_steps=config.max_steps,
+                latency_s=config.latency_s,
+            ),
+        )
         result = rollout.run(on_tick=on_tick)
     finally:
         if policy is not _POLICY:
@@ -170,7 +186,9 @@ def episode_jobs(config: EvalConfig) -> list[EpisodeJob]:
         return [EpisodeJob(r["task"], r["robot"], r["seed"], r["episode"], r["demo_progress"]) for r in rows]
     for task in config.tasks:
         if config.robot not in sim.get_task(task).robots:
-            raise AppError(f"task {task!r} does not support robot {config.robot!r}; it supports {sim.get_task(task).robots}")
+            raise AppError(
+                f"task {task!r} does not support robot {config.robot!r}; it supports {sim.get_task(task).robots}"
+            )
     return [EpisodeJob(task, config.robot, config.seed + i) for task in config.tasks for i in range(config.episodes)]
 
 
@@ -195,15 +213,20 @@ def evaluate(config: EvalConfig, progress: Callable[[dict], None] | None = None)
     else:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(config,)) as pool:
+        with ProcessPoolExecutor(
+            n, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(config,)
+        ) as pool:
             for r in pool.map(_run_one, jobs):
                 results.append(r)
                 if progress:
                     progress(r)
     report = summarise(results, config)
-    report.update(checkpoint=str(files.directory) if files else f"oracle:{config.oracle}",
-                  step=files.step if files else None, workers=n, seconds=round(time.perf_counter() - t0, 3))
+    report.update(
+        checkpoint=str(files.directory) if files else f"oracle:{config.oracle}",
+        step=files.step if files else None,
+        workers=n,
+        seconds=round(time.perf_counter() - t0, 3),
+    )
     return report
 
 
@@ -229,8 +252,10 @@ def summarise(results: list[dict], config: EvalConfig) -> dict[str, Any]:
         "format": FORMAT,
         "config": {**asdict(config), "tasks": list(config.tasks), "image_size": list(config.image_size)},
         "tasks": tasks,
-        "average": {"progress": _mean([t["progress"] for t in tasks.values()]),
-                    "success_rate": _mean([t["success_rate"] for t in tasks.values()])},
+        "average": {
+            "progress": _mean([t["progress"] for t in tasks.values()]),
+            "success_rate": _mean([t["success_rate"] for t in tasks.values()]),
+        },
         "chunks": {k: sum(t["chunks"][k] for t in tasks.values()) for k in ("executed", "clipped", "rejected")},
         "latency_s_median": lat[len(lat) // 2] if lat else None,
     }
@@ -249,8 +274,14 @@ def _by_category(tasks: dict[str, dict]) -> dict[str, dict]:
     for name in tasks:
         groups.setdefault(sim.get_task(name).category, []).append(name)
     order = [c for c in sim.CATEGORIES if c in groups]
-    return {c: {"tasks": groups[c], "progress": _mean([tasks[n]["progress"] for n in groups[c]]),
-                "success_rate": _mean([tasks[n]["success_rate"] for n in groups[c]])} for c in order}
+    return {
+        c: {
+            "tasks": groups[c],
+            "progress": _mean([tasks[n]["progress"] for n in groups[c]]),
+            "success_rate": _mean([tasks[n]["success_rate"] for n in groups[c]]),
+        }
+        for c in order
+    }
 
 
 def format_table(report: dict[str, Any]) -> str:
@@ -262,8 +293,11 @@ def format_table(report: dict[str, Any]) -> str:
     import sim
 
     has_ref = "reference_progress" in report["average"]
-    head = ("Task", "Progress", "Success", "Episodes") + (("Reference", "Ratio") if has_ref else ()) + (
-        "Chunks exec/clip/rej",)
+    head = (
+        ("Task", "Progress", "Success", "Episodes")
+        + (("Reference", "Ratio") if has_ref else ())
+        + ("Chunks exec/clip/rej",)
+    )
 
     def row(title: str, t: dict, episodes: str) -> tuple[str, ...]:
         cells = (title, f"{t['progress']:.1f}", f"{100 * t['success_rate']:.0f}%", episodes)
@@ -281,9 +315,14 @@ def format_table(report: dict[str, Any]) -> str:
     table = [line(rows[0]), sep, *map(line, rows[1:-1]), sep, line(rows[-1])]
     categories = report.get("categories") or {}
     if len(categories) > 1:  # one category is the average already
-        table += ["", "By category: " + "  ".join(
-            f"{c} {v['progress']:.1f} ({len(v['tasks'])} task{'s' if len(v['tasks']) > 1 else ''})"
-            for c, v in categories.items())]
+        table += [
+            "",
+            "By category: "
+            + "  ".join(
+                f"{c} {v['progress']:.1f} ({len(v['tasks'])} task{'s' if len(v['tasks']) > 1 else ''})"
+                for c, v in categories.items()
+            ),
+        ]
     return "\n".join(table)
 
 
@@ -353,13 +392,34 @@ def launch_eval(config: EvalConfig, out: str | Path) -> EvalJob:
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    argv = [sys.executable, "-m", "app.cli", "eval", "--checkpoint", config.checkpoint,
-            "--episodes", str(config.episodes), "--robot", config.robot, "--seed", str(config.seed),
-            "--fps", str(config.fps), "--image-size", str(config.image_size[0]), "--json", str(out)]
+    argv = [
+        sys.executable,
+        "-m",
+        "app.cli",
+        "eval",
+        "--checkpoint",
+        config.checkpoint,
+        "--episodes",
+        str(config.episodes),
+        "--robot",
+        config.robot,
+        "--seed",
+        str(config.seed),
+        "--fps",
+        str(config.fps),
+        "--image-size",
+        str(config.image_size[0]),
+        "--json",
+        str(out),
+    ]
     for t in config.tasks:
         argv += ["--task", t]
-    for flag, value in (("--max-steps", config.max_steps), ("--workers", config.workers),
-                        ("--latency", config.latency_s), ("--source", config.source)):
+    for flag, value in (
+        ("--max-steps", config.max_steps),
+        ("--workers", config.workers),
+        ("--latency", config.latency_s),
+        ("--source", config.source),
+    ):
         if value is not None:
             argv += [flag, str(value)]
     if not config.smooth:
@@ -369,6 +429,13 @@ def launch_eval(config: EvalConfig, out: str | Path) -> EvalJob:
     from sim.env_defaults import child_environment
 
     with log.open("ab") as fh:
-        proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=root,
-                                env=child_environment(), start_new_session=True)
+        proc = subprocess.Popen(
+            argv,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            cwd=root,
+            env=child_environment(),
+            start_new_session=True,
+        )
     return EvalJob(proc, out, log)

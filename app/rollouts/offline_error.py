@@ -72,8 +72,10 @@ def offline_error(checkpoint: str, dataset: str, episodes: int = 4, every: int =
         h = min(v.shape[0] for v in vals)
         stack = np.stack([v[:h] for v in vals])  # (frames, H, 2)
         flat = stack.transpose(1, 0, 2).reshape(h, -1)  # (H, frames * 2)
-        out["rows"][k] = {"median": np.nanmedian(flat, axis=1).round(4).tolist(),
-                          "p90": np.nanpercentile(flat, 90, axis=1).round(4).tolist()}
+        out["rows"][k] = {
+            "median": np.nanmedian(flat, axis=1).round(4).tolist(),
+            "p90": np.nanpercentile(flat, 90, axis=1).round(4).tolist(),
+        }
     return out
 
 
@@ -81,8 +83,10 @@ def format_errors(report: dict[str, Any], rows: tuple[int, ...] | None = None) -
     r = report["rows"]
     h = len(r["position_mm"]["median"])
     rows = rows or tuple(sorted({0, 1, h // 4, h // 2, h - 1}))
-    lines = [f"{report['frames']} frames of {report['dataset']}",
-             f"{'row':>4}  {'pos mm (median / p90)':>22}  {'rot deg (median / p90)':>23}  {'gripper (median / p90)':>23}"]
+    lines = [
+        f"{report['frames']} frames of {report['dataset']}",
+        f"{'row':>4}  {'pos mm (median / p90)':>22}  {'rot deg (median / p90)':>23}  {'gripper (median / p90)':>23}",
+    ]
     for k in rows:
         cell = lambda key: f"{r[key]['median'][k]:9.2f} / {r[key]['p90'][k]:7.2f}"  # noqa: E731
         lines.append(f"{k:>4}  {cell('position_mm'):>22}  {cell('rotation_deg'):>23}  {cell('gripper'):>23}")

@@ -41,19 +41,33 @@ class ExpertOracle:
         self.env = env
         self.horizon = int(horizon or env.fps)
         # The shadow never renders: a tiny image size keeps its framebuffer small.
-        self.shadow = sim.make_env(env.robot_name, env.task.name, seed=env.seed, fps=env.fps, image_size=(8, 8),
-                                   controller_config=env.controller_config)
+        self.shadow = sim.make_env(
+            env.robot_name,
+            env.task.name,
+            seed=env.seed,
+            fps=env.fps,
+            image_size=(8, 8),
+            controller_config=env.controller_config,
+        )
         self._plan_frame: int | None = None
         self._plan_states: list[Any] = [env.task.expert(env.layout)]  # expert before acting on frame plan+k
-        self.metadata = {"model": "oracle:expert", "horizon": self.horizon, "action_dim": A.ACTION_DIM,
-                         "cameras": list(env.robot.cameras), "checkpoint": None, "step": None}
+        self.metadata = {
+            "model": "oracle:expert",
+            "horizon": self.horizon,
+            "action_dim": A.ACTION_DIM,
+            "cameras": list(env.robot.cameras),
+            "checkpoint": None,
+            "step": None,
+        }
 
     def _expert_at(self, frame: int):
         start = self._plan_frame if self._plan_frame is not None else frame
         k = frame - start
         if not 0 <= k < len(self._plan_states):
-            raise AppError(f"expert oracle asked for frame {frame}, but its last plan covers "
-                           f"{start}..{start + len(self._plan_states) - 1}")
+            raise AppError(
+                f"expert oracle asked for frame {frame}, but its last plan covers "
+                f"{start}..{start + len(self._plan_states) - 1}"
+            )
         return self._plan_states[k]
 
     def infer(self, obs: dict) -> dict[str, Any]:
@@ -92,8 +106,14 @@ class ReplayOracle:
         self.horizon = training_set.horizon(src)
         self.stats = training_set.stats[ACTION_STATS]
         self.env = env  # the rollout env: the observation frame is read from it
-        self.metadata = {"model": "oracle:replay", "horizon": self.horizon, "action_dim": A.ACTION_DIM,
-                         "cameras": None, "checkpoint": str(src.root), "step": None}
+        self.metadata = {
+            "model": "oracle:replay",
+            "horizon": self.horizon,
+            "action_dim": A.ACTION_DIM,
+            "cameras": None,
+            "checkpoint": str(src.root),
+            "step": None,
+        }
 
     def infer(self, obs: dict) -> dict[str, Any]:
         from policy.inference.policy import unnormalize_chunk
@@ -123,8 +143,18 @@ def replay_episodes(dataset: str, episodes: int | None = None) -> tuple[Any, lis
     for i, info in enumerate(sources[0].episodes):
         ann = info.annotation
         if ann is None or ann.seed is None:
-            raise AppError(f"{Path(dataset).name} episode {info.index} has no layout seed in its annotations: "
-                           "only studio-recorded episodes can be replayed")
-        rows.append({"episode": i, "task": ann.task, "robot": ann.robot, "seed": int(ann.seed),
-                     "frames": info.length, "demo_progress": float(ann.progress or 0.0)})
+            raise AppError(
+                f"{Path(dataset).name} episode {info.index} has no layout seed in its annotations: "
+                "only studio-recorded episodes can be replayed"
+            )
+        rows.append(
+            {
+                "episode": i,
+                "task": ann.task,
+                "robot": ann.robot,
+                "seed": int(ann.seed),
+                "frames": info.length,
+                "demo_progress": float(ann.progress or 0.0),
+            }
+        )
     return tset, rows[: episodes or len(rows)]

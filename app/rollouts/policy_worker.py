@@ -30,8 +30,14 @@ def _reply_error(responses, rid, exc: BaseException) -> None:
     from app.errors import user_errors
 
     expected = isinstance(exc, user_errors())
-    responses.put({"type": "error", "id": rid, "message": str(exc) if expected else f"{type(exc).__name__}: {exc}",
-                   "traceback": None if expected else traceback.format_exc()})
+    responses.put(
+        {
+            "type": "error",
+            "id": rid,
+            "message": str(exc) if expected else f"{type(exc).__name__}: {exc}",
+            "traceback": None if expected else traceback.format_exc(),
+        }
+    )
 
 
 def _handle(policy, req: dict) -> dict:
@@ -84,8 +90,9 @@ class _Requests:
 
     def ask(self, images: dict, question: str, max_new_tokens: int = 64) -> int:
         rid = next(self._ids)
-        self.requests.put({"type": "ask", "id": rid, "images": images, "question": question,
-                           "max_new_tokens": max_new_tokens})
+        self.requests.put(
+            {"type": "ask", "id": rid, "images": images, "question": question, "max_new_tokens": max_new_tokens}
+        )
         return rid
 
     def poll(self, timeout: float = 0.0) -> dict | None:
@@ -107,9 +114,12 @@ class PolicyWorker(_Requests):
         self.threads = threads
         ctx = mp.get_context("spawn")
         self.requests, self.responses = ctx.Queue(), ctx.Queue()
-        self.process = ctx.Process(target=worker_main, name="wall-policy",
-                                   args=(self.checkpoint, asdict(self.config), self.requests, self.responses, threads),
-                                   daemon=True)
+        self.process = ctx.Process(
+            target=worker_main,
+            name="wall-policy",
+            args=(self.checkpoint, asdict(self.config), self.requests, self.responses, threads),
+            daemon=True,
+        )
         self._ids = itertools.count(1)
         self.metadata: dict[str, Any] | None = None
 

@@ -2,7 +2,18 @@
 stationary-frame filtering, power sampling with a resumable sampler, embodied bridge (multimodal)
 samples, and the Dataset/DataLoader that feeds the model."""
 
+from policy.data.bridge import BridgeGenerator, BridgeQA, SceneObject, model_image_size, project, scene_objects
+from policy.data.chunks import (
+    Trajectory,
+    absolute_actions,
+    action_chunk,
+    chunk_to_absolute,
+    frame_actions,
+    from_relative_actions,
+)
+from policy.data.mapping import ArmFields, IndexField, PoseField, SourceMapping, wall_studio_mapping
 from policy.data.normalize import NormStats, compute_stats, load_stats, normalize, save_stats, unnormalize
+from policy.data.pipeline import STATS_FILE, PipelineConfig, TrainingSet, WallDataset, make_loader
 from policy.data.sampling import (
     Draw,
     EpisodeFrames,
@@ -12,19 +23,8 @@ from policy.data.sampling import (
     power_sampling_shares,
 )
 from policy.data.seeding import loader_generator, seed_everything, worker_init_fn, worker_seed
-from policy.data.stationary import StationaryResult, filter_stationary
-from policy.data.mapping import ArmFields, IndexField, PoseField, SourceMapping, wall_studio_mapping
 from policy.data.source import EpisodeInfo, LeRobotSource
-from policy.data.chunks import (
-    Trajectory,
-    absolute_actions,
-    action_chunk,
-    chunk_to_absolute,
-    frame_actions,
-    from_relative_actions,
-)
-from policy.data.bridge import BridgeGenerator, BridgeQA, SceneObject, model_image_size, project, scene_objects
-from policy.data.pipeline import STATS_FILE, PipelineConfig, TrainingSet, WallDataset, make_loader
+from policy.data.stationary import StationaryResult, filter_stationary
 
 __all__ = [
     "ArmFields",

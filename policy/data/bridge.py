@@ -24,11 +24,11 @@ import re
 from collections import OrderedDict
 from dataclasses import dataclass
 
-import sim  # noqa: F401  (picks MuJoCo's headless EGL backend before mujoco is first imported)
 import mujoco  # noqa: E402
 import numpy as np
 from transformers.models.qwen2_vl.image_processing_qwen2_vl import smart_resize
 
+import sim  # noqa: F401  (picks MuJoCo's headless EGL backend before mujoco is first imported)
 from policy.config import WallOSSConfig
 from policy.errors import PolicyError
 from policy.grounding import format_box, format_point
@@ -45,8 +45,9 @@ def model_image_size(height: int, width: int, config: WallOSSConfig) -> tuple[in
     seq, vis = config.sequence, config.vision
     scale = seq.image_longest_side / max(height, width)
     h, w = max(1, round(height * scale)), max(1, round(width * scale))
-    return smart_resize(h, w, factor=vis.patch_size * vis.spatial_merge_size,
-                        min_pixels=seq.min_pixels, max_pixels=seq.max_pixels)
+    return smart_resize(
+        h, w, factor=vis.patch_size * vis.spatial_merge_size, min_pixels=seq.min_pixels, max_pixels=seq.max_pixels
+    )
 
 
 def camera_id(model: mujoco.MjModel, camera: str) -> int:
@@ -59,8 +60,9 @@ def camera_id(model: mujoco.MjModel, camera: str) -> int:
     return cid
 
 
-def project(points: np.ndarray, model: mujoco.MjModel, data: mujoco.MjData, camera: str,
-            width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+def project(
+    points: np.ndarray, model: mujoco.MjModel, data: mujoco.MjData, camera: str, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
     """World points (N, 3) -> pixel coordinates (N, 2) (x right, y down; pixel i spans [i, i+1)) and depth (N,)."""
     cid = camera_id(model, camera)
     rot = data.cam_xmat[cid].reshape(3, 3)
@@ -153,8 +155,9 @@ class BridgeGenerator:
     # A training set draws its episodes at random: with fewer cached scenes than layouts nearly every
     # draw rebuilds a scene (~0.3 s) and its segmentation renderer, which took half of a CPU step.
     # A cached scene is a few MB.
-    def __init__(self, config: WallOSSConfig, max_envs: int = 64, max_episodes: int = 64,
-                 check_visibility: bool = True) -> None:
+    def __init__(
+        self, config: WallOSSConfig, max_envs: int = 64, max_episodes: int = 64, check_visibility: bool = True
+    ) -> None:
         self.config = config
         self.check_visibility = check_visibility
         self._envs: OrderedDict[tuple, object] = OrderedDict()
@@ -165,8 +168,12 @@ class BridgeGenerator:
 
     def __getstate__(self) -> dict:
         """Settings only: scenes and GL renderers stay in their process (DataLoader workers rebuild them)."""
-        return {"config": self.config, "max_envs": self._max_envs, "max_episodes": self._max_episodes,
-                "check_visibility": self.check_visibility}
+        return {
+            "config": self.config,
+            "max_envs": self._max_envs,
+            "max_episodes": self._max_episodes,
+            "check_visibility": self.check_visibility,
+        }
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(**state)
@@ -181,12 +188,16 @@ class BridgeGenerator:
 
         ann = source.episodes[episode].annotation
         if ann is None or ann.seed is None:
-            raise PolicyError(f"episode {episode} of {source.name!r} has no studio annotation with a seed; "
-                              "bridge samples need the sim scene")
+            raise PolicyError(
+                f"episode {episode} of {source.name!r} has no studio annotation with a seed; "
+                "bridge samples need the sim scene"
+            )
         shapes = {tuple(source.dataset.meta.features[k]["shape"][:2]) for k in source.mapping.cameras.values()}
         if len(shapes) != 1:
-            raise PolicyError(f"source {source.name!r} has cameras of different sizes {sorted(shapes)}; "
-                              "bridge samples re-render one size per scene")
+            raise PolicyError(
+                f"source {source.name!r} has cameras of different sizes {sorted(shapes)}; "
+                "bridge samples re-render one size per scene"
+            )
         h, w = shapes.pop()
         key = (ann.robot, ann.task, ann.seed, source.fps, (int(h), int(w)))
         env = self._envs.pop(key, None)  # one env per layout: rebuilding a scene costs ~0.3 s
@@ -300,8 +311,14 @@ class BridgeGenerator:
                 out.append(BridgeQA("point", view, f"Where is the {o.description}? Answer with a point.", pt))
                 bx = self.box(env, o, view)
                 if bx is not None:
-                    out.append(BridgeQA("box", view, f"Give the bounding box of the {o.description}.",
-                                        format_box(*(bx * np.tile(s, 2)))))
+                    out.append(
+                        BridgeQA(
+                            "box",
+                            view,
+                            f"Give the bounding box of the {o.description}.",
+                            format_box(*(bx * np.tile(s, 2))),
+                        )
+                    )
         segs = sorted(ann.segments, key=lambda g: g.start)
         current = next((g for g in segs if g.start <= frame < g.end), None)
         if current is not None:
@@ -310,13 +327,25 @@ class BridgeGenerator:
             place = next((o for o in reversed(named) if not o.movable), None)
             if moving is not None:
                 pt = point_of(moving) if counts[moving.description] == 1 else None
-                out.append(BridgeQA("which_object", view, "Which object should the robot pick up now?",
-                                    f"The {moving.description}" + (f" {pt}" if pt else ".")))
+                out.append(
+                    BridgeQA(
+                        "which_object",
+                        view,
+                        "Which object should the robot pick up now?",
+                        f"The {moving.description}" + (f" {pt}" if pt else "."),
+                    )
+                )
             if moving is not None and place is not None:
                 pt = point_of(place)
                 if pt is not None:
-                    out.append(BridgeQA("where_place", view, f"Where should the {moving.description} be placed?",
-                                        f"In the {place.description} {pt}"))
+                    out.append(
+                        BridgeQA(
+                            "where_place",
+                            view,
+                            f"Where should the {moving.description} be placed?",
+                            f"In the {place.description} {pt}",
+                        )
+                    )
             out.append(BridgeQA("next_step", view, "What should the robot do next?", current.text))
         out.append(BridgeQA("progress", view, "What has been done so far?", _progress_answer(ann, segs, frame)))
         return out
@@ -326,8 +355,9 @@ class BridgeGenerator:
         env = self.env_at(source, episode, frame)
         views = [v for v in source.mapping.cameras if v in env.robot.cameras]
         if not views:
-            raise PolicyError(f"source {source.name!r} maps no view that is a sim camera "
-                              f"({', '.join(env.robot.cameras)})")
+            raise PolicyError(
+                f"source {source.name!r} maps no view that is a sim camera ({', '.join(env.robot.cameras)})"
+            )
         qas = self.candidates(source, episode, frame, views[int(rng.integers(len(views)))])
         kinds = sorted({q.kind for q in qas}, key=KINDS.index)
         kind = kinds[int(rng.integers(len(kinds)))]

@@ -39,10 +39,15 @@ class Trajectory:
     def __post_init__(self) -> None:
         t = self.ee_pos.shape[0]
         shapes = {
-            "ee_pos": (self.ee_pos, (t, 2, 3)), "ee_rot": (self.ee_rot, (t, 2, 3, 3)),
-            "target_pos": (self.target_pos, (t, 2, 3)), "target_rot": (self.target_rot, (t, 2, 3, 3)),
-            "gripper": (self.gripper, (t, 2)), "base_velocity": (self.base_velocity, (t, 3)),
-            "lift": (self.lift, (t,)), "head": (self.head, (t, 2)), "dof_mask": (self.dof_mask, (ACTION_DIM,)),
+            "ee_pos": (self.ee_pos, (t, 2, 3)),
+            "ee_rot": (self.ee_rot, (t, 2, 3, 3)),
+            "target_pos": (self.target_pos, (t, 2, 3)),
+            "target_rot": (self.target_rot, (t, 2, 3, 3)),
+            "gripper": (self.gripper, (t, 2)),
+            "base_velocity": (self.base_velocity, (t, 3)),
+            "lift": (self.lift, (t,)),
+            "head": (self.head, (t, 2)),
+            "dof_mask": (self.dof_mask, (ACTION_DIM,)),
         }
         bad = [f"{k} {a.shape} != {s}" for k, (a, s) in shapes.items() if a.shape != s]
         if t == 0 or bad:
@@ -52,9 +57,7 @@ class Trajectory:
         return self.ee_pos.shape[0]
 
 
-def from_relative_actions(
-    actions: np.ndarray, ee_pos: np.ndarray, ee_rot: np.ndarray, mask: np.ndarray
-) -> Trajectory:
+def from_relative_actions(actions: np.ndarray, ee_pos: np.ndarray, ee_rot: np.ndarray, mask: np.ndarray) -> Trajectory:
     """Absolute targets from per-frame 26-D relative actions (T, 26) and the EE poses (T, 2, 3[, 3])."""
     a = np.asarray(actions, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != ACTION_DIM:
@@ -66,9 +69,15 @@ def from_relative_actions(
         trot.append(rot6d_to_matrix(a[:, rot_s]) @ ee_rot[:, i])  # R_target = R_rel @ R_current
         grip.append(np.clip(a[:, grip_i], 0.0, 1.0))
     return Trajectory(
-        ee_pos=ee_pos, ee_rot=ee_rot,
-        target_pos=np.stack(tpos, axis=1), target_rot=np.stack(trot, axis=1), gripper=np.stack(grip, axis=1),
-        base_velocity=a[:, BASE_VEL], lift=a[:, LIFT], head=a[:, HEAD], dof_mask=np.asarray(mask, dtype=bool),
+        ee_pos=ee_pos,
+        ee_rot=ee_rot,
+        target_pos=np.stack(tpos, axis=1),
+        target_rot=np.stack(trot, axis=1),
+        gripper=np.stack(grip, axis=1),
+        base_velocity=a[:, BASE_VEL],
+        lift=a[:, LIFT],
+        head=a[:, HEAD],
+        dof_mask=np.asarray(mask, dtype=bool),
     )
 
 
@@ -118,9 +127,7 @@ def absolute_actions(traj: Trajectory) -> np.ndarray:
     return _pack(traj, np.arange(len(traj)), traj.target_pos, traj.target_rot)
 
 
-def chunk_to_absolute(
-    chunk: np.ndarray, ee_pos: np.ndarray, ee_rot: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def chunk_to_absolute(chunk: np.ndarray, ee_pos: np.ndarray, ee_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inverse for inference: (H, 26) chunk + current EE pose (2, 3) / (2, 3, 3) -> absolute
     target positions (H, 2, 3) and rotations (H, 2, 3, 3)."""
     c = np.asarray(chunk, dtype=np.float64)

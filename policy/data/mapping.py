@@ -90,8 +90,9 @@ class PoseField:
     def __post_init__(self) -> None:
         rotation_size(self.rotation)
         for what, m in (("frame", self.frame), ("tool", self.tool)):
-            if m and (len(m) != 9 or not np.allclose(np.reshape(m, (3, 3)) @ np.reshape(m, (3, 3)).T, np.eye(3),
-                                                     atol=1e-6)):
+            if m and (
+                len(m) != 9 or not np.allclose(np.reshape(m, (3, 3)) @ np.reshape(m, (3, 3)).T, np.eye(3), atol=1e-6)
+            ):
                 raise PolicyError(f"{what} of {self.key!r} must be 9 numbers forming a rotation matrix (row-major)")
         if min(self.pos, self.rot) < 0 or (self.gripper is not None and self.gripper < 0):
             raise PolicyError(f"pose field indices of {self.key!r} must be >= 0")
@@ -242,8 +243,11 @@ def wall_studio_mapping(name: str, cameras: tuple[str, ...] = ("head", "left_wri
     from collection.features import DOF_MASK, image_key
 
     def ee(arm: str) -> ArmFields:
-        return ArmFields(state=PoseField("observation.state", STATE_NAMES.index(f"{arm}_ee_x"),
-                                         STATE_NAMES.index(f"{arm}_ee_r0"), "rot6d"))
+        return ArmFields(
+            state=PoseField(
+                "observation.state", STATE_NAMES.index(f"{arm}_ee_x"), STATE_NAMES.index(f"{arm}_ee_r0"), "rot6d"
+            )
+        )
 
     return SourceMapping(
         name=name,

@@ -146,8 +146,11 @@ class TrainingSet:
             src, e = self.source_of(i)
             traj = src.trajectory(e)
             n = len(traj)
-            anchors = np.arange(n) if n <= self.config.stats_max_anchors else np.sort(
-                rng.choice(n, self.config.stats_max_anchors, replace=False))
+            anchors = (
+                np.arange(n)
+                if n <= self.config.stats_max_anchors
+                else np.sort(rng.choice(n, self.config.stats_max_anchors, replace=False))
+            )
             for t in anchors:
                 c, v = action_chunk(traj, int(t), self.horizon(src))
                 chunks.append(c)
@@ -187,8 +190,9 @@ class TrainingSet:
             if self.config.stationary_threshold is None:
                 frames = np.arange(len(traj), dtype=np.int64)
             else:
-                frames = filter_stationary(absolute_actions(traj), self.stats[ABSOLUTE_STATS],
-                                           self.config.stationary_threshold).kept
+                frames = filter_stationary(
+                    absolute_actions(traj), self.stats[ABSOLUTE_STATS], self.config.stationary_threshold
+                ).kept
             kept.append(frames)
             row = report[src.name]
             row["episodes"] += 1
@@ -236,17 +240,23 @@ class TrainingSet:
             "action_key": m.action_key,
             "fps": src.fps,
             "horizon": self.horizon(src),
-            "instruction": {"source": "annotations" if src.annotations is not None else "task",
-                            "goal_probability": self.config.goal_probability},
+            "instruction": {
+                "source": "annotations" if src.annotations is not None else "task",
+                "goal_probability": self.config.goal_probability,
+            },
             "sources": [s.name for s in self.sources],
         }
 
     def report(self) -> str:
         """The summary as printable lines."""
-        lines = [f"{name}: {r['dropped']} of {r['frames']} frames ({r['episodes']} episodes) dropped as stationary"
-                 for name, r in self.stationary.items()]
-        lines += [f"group {g['source']} / {g['task']}: {g['trajectories']} trajectories -> {g['draws']} draws per epoch"
-                  for g in self.summary()["groups"]]
+        lines = [
+            f"{name}: {r['dropped']} of {r['frames']} frames ({r['episodes']} episodes) dropped as stationary"
+            for name, r in self.stationary.items()
+        ]
+        lines += [
+            f"group {g['source']} / {g['task']}: {g['trajectories']} trajectories -> {g['draws']} draws per epoch"
+            for g in self.summary()["groups"]
+        ]
         return "\n".join(lines)
 
     # -- instructions -------------------------------------------------------------------------------
@@ -378,8 +388,9 @@ def _has_scene(source: LeRobotSource, episode: int) -> bool:
     return ann is not None and ann.seed is not None and keys_of(feats).physics_state in feats
 
 
-def make_loader(dataset: WallDataset, batch_size: int, num_workers: int = 0, seed: int = 0, rank: int = 0,
-                epoch: int = 0) -> torch.utils.data.DataLoader:
+def make_loader(
+    dataset: WallDataset, batch_size: int, num_workers: int = 0, seed: int = 0, rank: int = 0, epoch: int = 0
+) -> torch.utils.data.DataLoader:
     """A DataLoader over ``dataset`` whose workers are seeded per (seed, rank, worker, epoch).
 
     With a bridge generator the workers are spawned, not forked: a forked child that creates an

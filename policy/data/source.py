@@ -48,8 +48,9 @@ FRAME_CACHE_MB = int(os.environ.get("WALL_FRAME_CACHE_MB", "3072"))
 class LeRobotSource:
     """One dataset on disk + its mapping; ``trajectory(i)`` and ``images(i, t)`` serve the pipeline."""
 
-    def __init__(self, root: str | Path, mapping: SourceMapping, repo_id: str | None = None,
-                 frame_cache_mb: int = FRAME_CACHE_MB) -> None:
+    def __init__(
+        self, root: str | Path, mapping: SourceMapping, repo_id: str | None = None, frame_cache_mb: int = FRAME_CACHE_MB
+    ) -> None:
         # A local dataset must never reach the hub: every entry point sets HF_HUB_OFFLINE=1 before
         # huggingface_hub is imported (sim.env_defaults.configure_environment).
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -96,16 +97,19 @@ class LeRobotSource:
         cams = set(self.dataset.meta.camera_keys)
         missing = [k for k in self.mapping.cameras.values() if k not in cams]
         if missing:
-            raise PolicyError(f"source {self.name!r}: camera keys {missing} are not in {self.root}; "
-                              f"its cameras: {sorted(cams)}")
+            raise PolicyError(
+                f"source {self.name!r}: camera keys {missing} are not in {self.root}; its cameras: {sorted(cams)}"
+            )
         for key, width in self._needed_keys().items():
             if key not in feats:
-                raise PolicyError(f"source {self.name!r}: feature {key!r} is not in {self.root}; "
-                                  f"its features: {sorted(feats)}")
+                raise PolicyError(
+                    f"source {self.name!r}: feature {key!r} is not in {self.root}; its features: {sorted(feats)}"
+                )
             shape = tuple(feats[key]["shape"])
             if len(shape) != 1 or shape[0] < width:
-                raise PolicyError(f"source {self.name!r}: feature {key!r} has shape {shape}; the mapping reads "
-                                  f"{width} values from it")
+                raise PolicyError(
+                    f"source {self.name!r}: feature {key!r} has shape {shape}; the mapping reads {width} values from it"
+                )
 
     def _load_annotations(self):
         if not self.mapping.annotations:
@@ -147,8 +151,10 @@ class LeRobotSource:
         lo = int(np.searchsorted(self._index, info.start))
         rows = self._index[lo : lo + info.length]
         if len(rows) != info.length or rows[0] != info.start or rows[-1] != info.start + info.length - 1:
-            raise PolicyError(f"{self.root}: episode {info.index} does not hold frames "
-                              f"{info.start}..{info.start + info.length - 1} contiguously")
+            raise PolicyError(
+                f"{self.root}: episode {info.index} does not hold frames "
+                f"{info.start}..{info.start + info.length - 1} contiguously"
+            )
         return self._columns[key][lo : lo + info.length]
 
     def trajectory(self, episode: int) -> Trajectory:
@@ -190,9 +196,17 @@ class LeRobotSource:
                 return np.zeros((t, width))
             return self.column(field.key, episode)[:, list(field.indices)]
 
-        return Trajectory(ee_pos=ee_pos, ee_rot=ee_rot, target_pos=tpos, target_rot=trot, gripper=grip,
-                          base_velocity=pick(m.base_velocity, 3), lift=pick(m.lift, 1)[:, 0],
-                          head=pick(m.head, 2), dof_mask=mask)
+        return Trajectory(
+            ee_pos=ee_pos,
+            ee_rot=ee_rot,
+            target_pos=tpos,
+            target_rot=trot,
+            gripper=grip,
+            base_velocity=pick(m.base_velocity, 3),
+            lift=pick(m.lift, 1)[:, 0],
+            head=pick(m.head, 2),
+            dof_mask=mask,
+        )
 
     def images(self, episode: int, frame: int) -> dict[str, np.ndarray]:
         """View name -> (H, W, 3) uint8 image of one frame, decoded by ``LeRobotDataset``."""

@@ -22,7 +22,12 @@ from policy.data.normalize import NormStats, load_stats
 from policy.errors import PolicyError
 
 LATEST, CHECKPOINTS, TRAINER_FILE, MODEL_CONFIG, STATS_FILE = (
-    "latest", "checkpoints", "trainer.json", "config.json", "norm_stats.json")
+    "latest",
+    "checkpoints",
+    "trainer.json",
+    "config.json",
+    "norm_stats.json",
+)
 RELEASE_STATS = "policy_preprocessor.json"  # a released Wall-OSS-0.5 folder's normaliser pipeline
 
 

@@ -46,8 +46,13 @@ def policy_class(policy_type: str):
 class LeRobotPolicy:
     """``infer(obs) -> {"actions": (H, 26)}`` around a LeRobot policy trained on Wall Studio chunks."""
 
-    def __init__(self, policy, stats: Mapping[str, NormStats], contract: Mapping[str, Any],
-                 checkpoint: CheckpointFiles | None = None) -> None:
+    def __init__(
+        self,
+        policy,
+        stats: Mapping[str, NormStats],
+        contract: Mapping[str, Any],
+        checkpoint: CheckpointFiles | None = None,
+    ) -> None:
         self.policy = policy.eval()
         self.stats = dict(stats)
         self.contract = dict(contract)
@@ -58,10 +63,15 @@ class LeRobotPolicy:
 
     @property
     def metadata(self) -> dict[str, Any]:
-        return {"model": f"lerobot:{self.policy.config.type}", "action_dim": 26,
-                "horizon": int(self.policy.config.chunk_size), "cameras": list(self.cameras),
-                "contract": self.contract, "checkpoint": str(self.checkpoint.directory) if self.checkpoint else None,
-                "step": self.checkpoint.step if self.checkpoint else None}
+        return {
+            "model": f"lerobot:{self.policy.config.type}",
+            "action_dim": 26,
+            "horizon": int(self.policy.config.chunk_size),
+            "cameras": list(self.cameras),
+            "contract": self.contract,
+            "checkpoint": str(self.checkpoint.directory) if self.checkpoint else None,
+            "step": self.checkpoint.step if self.checkpoint else None,
+        }
 
     def batch(self, obs: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         images = obs.get("images") or {}

@@ -108,9 +108,16 @@ def _check_obs(obs: Mapping[str, Any]) -> None:
 
 
 class Policy:
-    def __init__(self, model, stats: Mapping[str, NormStats], config: InferenceConfig = InferenceConfig(),
-                 cameras: tuple[str, ...] | None = None, embodiment: str | None = None,
-                 checkpoint: CheckpointFiles | None = None, contract: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        model,
+        stats: Mapping[str, NormStats],
+        config: InferenceConfig = InferenceConfig(),
+        cameras: tuple[str, ...] | None = None,
+        embodiment: str | None = None,
+        checkpoint: CheckpointFiles | None = None,
+        contract: Mapping[str, Any] | None = None,
+    ) -> None:
         if ACTION_STATS not in stats:
             raise PolicyError(f"normalisation stats lack {ACTION_STATS!r}; they hold {sorted(stats)}")
         self.model = model.eval()
@@ -169,8 +176,10 @@ class Policy:
         for cam, img in out.items():
             want = self.image_sizes.get(cam)
             if want is not None and tuple(img.shape[:2]) != want:
-                raise PolicyError(f"camera {cam!r} sends {img.shape[0]}x{img.shape[1]} images; the policy was trained "
-                                  f"on {want[0]}x{want[1]} (render or resize to that size)")
+                raise PolicyError(
+                    f"camera {cam!r} sends {img.shape[0]}x{img.shape[1]} images; the policy was trained "
+                    f"on {want[0]}x{want[1]} (render or resize to that size)"
+                )
         return out
 
     def _state(self, state: Any) -> np.ndarray | None:
@@ -215,7 +224,8 @@ class Policy:
         batch = self.prepare(obs)
         if noise is not None:
             noise = torch.as_tensor(np.asarray(noise), dtype=torch.float32, device=self.device).reshape(
-                1, self.model.config.action.horizon, self.model.config.action.action_dim)
+                1, self.model.config.action.horizon, self.model.config.action.action_dim
+            )
         t1 = time.perf_counter()
         normed = self.sample(batch, noise)
         if self.device.type == "cuda":
@@ -225,8 +235,12 @@ class Policy:
         t3 = time.perf_counter()
         return {
             "actions": actions,
-            "timing": {"prepare_ms": 1e3 * (t1 - t0), "model_ms": 1e3 * (t2 - t1),
-                       "post_ms": 1e3 * (t3 - t2), "infer_ms": 1e3 * (t3 - t0)},
+            "timing": {
+                "prepare_ms": 1e3 * (t1 - t0),
+                "model_ms": 1e3 * (t2 - t1),
+                "post_ms": 1e3 * (t3 - t2),
+                "infer_ms": 1e3 * (t3 - t0),
+            },
         }
 
     # -- text pathway ----------------------------------------------------------------------------
@@ -255,8 +269,9 @@ def _train_cameras(meta: Mapping[str, Any]) -> tuple[str, ...] | None:
     return None
 
 
-def load_policy(checkpoint: str | Path, config: InferenceConfig = InferenceConfig(),
-                cameras: tuple[str, ...] | None = None) -> Policy:
+def load_policy(
+    checkpoint: str | Path, config: InferenceConfig = InferenceConfig(), cameras: tuple[str, ...] | None = None
+) -> Policy:
     """A :class:`Policy` from a checkpoint folder, a bare model folder, or a run dir (its latest checkpoint)."""
     files = resolve_checkpoint(checkpoint)
     if files.meta.get("policy_type"):  # a LeRobot baseline (policy.train.baseline)
@@ -266,5 +281,11 @@ def load_policy(checkpoint: str | Path, config: InferenceConfig = InferenceConfi
     device = _device(config.device)
     model = WallOSS.from_pretrained(files.model_dir, device=device, dtype=_dtype(config.dtype, device))
     stats = read_norm_stats(files.stats_path)
-    return Policy(model, stats, config, cameras=cameras or _train_cameras(files.meta), checkpoint=files,
-                  contract=files.meta.get("data_contract"))
+    return Policy(
+        model,
+        stats,
+        config,
+        cameras=cameras or _train_cameras(files.meta),
+        checkpoint=files,
+        contract=files.meta.get("data_contract"),
+    )

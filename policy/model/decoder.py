@@ -60,8 +60,14 @@ class MoTDecoder(nn.Module):
         cache: list[KV] = []
         for i, layer in enumerate(self.layers):
             x_vl, x_act, kv = layer(
-                x_vl, x_act, rope_vl=rope_vl, rope_act=rope_act, mask_vl=mask_vl, mask_act=mask_act,
-                past=None if past is None else past[i], stop_gradient=stop_gradient,
+                x_vl,
+                x_act,
+                rope_vl=rope_vl,
+                rope_act=rope_act,
+                mask_vl=mask_vl,
+                mask_act=mask_act,
+                past=None if past is None else past[i],
+                stop_gradient=stop_gradient,
             )
             cache.append(kv)
         h_vl = self.norm(x_vl) if x_vl is not None else None

@@ -44,8 +44,12 @@ class DenoiseInputs:
 
     def clone(self) -> DenoiseInputs:
         """Copies this object owns (a CUDA graph's static input buffers)."""
-        return DenoiseInputs([(k.clone(), v.clone()) for k, v in self.cache], self.positions.clone(),
-                             self.mask.clone(), self.dof_mask.clone())
+        return DenoiseInputs(
+            [(k.clone(), v.clone()) for k, v in self.cache],
+            self.positions.clone(),
+            self.mask.clone(),
+            self.dof_mask.clone(),
+        )
 
     def copy_(self, other: DenoiseInputs) -> None:
         """Overwrite these tensors in place with ``other``'s values (same shapes)."""

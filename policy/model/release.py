@@ -45,8 +45,12 @@ CONFIG_FILE, WEIGHTS_FILE, INDEX_SUFFIX = "config.json", "model.safetensors", ".
 PRE_FILE, POST_FILE = "policy_preprocessor.json", "policy_postprocessor.json"
 # The Qwen2.5-VL processor's non-tokenizer files: kept verbatim so a saved folder stays loadable by
 # ``Qwen2_5_VLProcessor.from_pretrained`` (what LeRobot's wall_oss_05 reads) as the release was.
-PROCESSOR_FILES = ("preprocessor_config.json", "video_preprocessor_config.json", "processor_config.json",
-                   "chat_template.json")
+PROCESSOR_FILES = (
+    "preprocessor_config.json",
+    "video_preprocessor_config.json",
+    "processor_config.json",
+    "chat_template.json",
+)
 NORMALIZER, UNNORMALIZER = "normalizer_processor", "unnormalizer_processor"
 STATE_FEATURE, ACTION_FEATURE = "observation.state", "action"
 _EMBED = "model.embed_tokens.weight"  # release key (original layout) of the token embedding
@@ -54,8 +58,11 @@ _OUR_EMBED = "model.language_model.embed_tokens.weight"
 
 # Our parameter name -> (release name, position in the fused tensor). Checked in order.
 _RULES: list[tuple[re.Pattern, str, dict[str, int] | None]] = [
-    (re.compile(r"model\.visual\.blocks\.(\d+)\.mlp\.(gate|up)_proj\.(weight|bias)"),
-     r"visual.blocks.\1.mlp.gate_up_proj.\3", {"gate": 0, "up": 1}),
+    (
+        re.compile(r"model\.visual\.blocks\.(\d+)\.mlp\.(gate|up)_proj\.(weight|bias)"),
+        r"visual.blocks.\1.mlp.gate_up_proj.\3",
+        {"gate": 0, "up": 1},
+    ),
     (re.compile(r"model\.visual\.(.+)"), r"visual.\1", None),
     (re.compile(r"model\.language_model\.embed_tokens\.weight"), _EMBED, None),
     (re.compile(r"model\.language_model\.norm\.weight"), "model.norms.0.weight", None),
@@ -65,7 +72,11 @@ _RULES: list[tuple[re.Pattern, str, dict[str, int] | None]] = [
 _LAYER = re.compile(r"model\.language_model\.layers\.(\d+)\.(action_expert\.)?(.+)")
 _LAYER_RULES: list[tuple[re.Pattern, str, dict[str, int] | None]] = [
     (re.compile(r"(input_layernorm|post_attention_layernorm)\.weight"), r"\1s.{e}.weight", None),
-    (re.compile(r"self_attn\.(q|k|v)_proj\.(weight|bias)"), r"self_attn.qkv_proj_experts.{e}.\2", {"q": 0, "k": 1, "v": 2}),
+    (
+        re.compile(r"self_attn\.(q|k|v)_proj\.(weight|bias)"),
+        r"self_attn.qkv_proj_experts.{e}.\2",
+        {"q": 0, "k": 1, "v": 2},
+    ),
     (re.compile(r"self_attn\.o_proj\.weight"), r"self_attn.o_proj_experts.{e}.weight", None),
     (re.compile(r"mlp\.(gate|up)_proj\.weight"), r"moe.experts.{e}.gate_up_proj.weight", {"gate": 0, "up": 1}),
     (re.compile(r"mlp\.down_proj\.weight"), r"moe.experts.{e}.down_proj.weight", None),
@@ -210,24 +221,33 @@ def config_from_release(path: str | Path, base: WallOSSConfig | None = None) -> 
         tie_word_embeddings=True,  # the release always ties the LM head to the embedding
     )
     d = VisionConfig()
-    vision = VisionConfig(**{
-        f.name: (tuple(vision_cfg[f.name]) if isinstance(vision_cfg.get(f.name), list) else vision_cfg.get(f.name, getattr(d, f.name)))
-        for f in dataclasses.fields(VisionConfig)
-    })
+    vision = VisionConfig(
+        **{
+            f.name: (
+                tuple(vision_cfg[f.name])
+                if isinstance(vision_cfg.get(f.name), list)
+                else vision_cfg.get(f.name, getattr(d, f.name))
+            )
+            for f in dataclasses.fields(VisionConfig)
+        }
+    )
     if "in_chans" in vision_cfg:
         vision = dataclasses.replace(vision, in_channels=int(vision_cfg["in_chans"]))
     # A run's own config sets the horizon (its data's rate); alone, the release's chunk size does.
     horizon = base.action.horizon if base is not None else int(payload.get("chunk_size", ActionExpertConfig.horizon))
     base = WallOSSConfig.preset("wall-oss-0.5") if base is None else base
-    action = ActionExpertConfig(hidden_size=widths[1], intermediate_size=mlp(1), action_dim=base.action.action_dim,
-                                horizon=horizon)
+    action = ActionExpertConfig(
+        hidden_size=widths[1], intermediate_size=mlp(1), action_dim=base.action.action_dim, horizon=horizon
+    )
     scheduler = vlm.get("noise_scheduler") or {}
     flow = dataclasses.replace(
         base.flow,
         beta_alpha=float(scheduler.get("beta_alpha", base.flow.beta_alpha)),
         beta_beta=float(scheduler.get("beta_beta", base.flow.beta_beta)),
         time_scale=float(scheduler.get("s", base.flow.time_scale)),
-        num_steps=int(payload.get("num_inference_timesteps", scheduler.get("num_inference_timesteps", base.flow.num_steps))),
+        num_steps=int(
+            payload.get("num_inference_timesteps", scheduler.get("num_inference_timesteps", base.flow.num_steps))
+        ),
     )
     tokens = dataclasses.replace(
         base.tokens,
@@ -236,7 +256,9 @@ def config_from_release(path: str | Path, base: WallOSSConfig | None = None) -> 
         vision_end=int(vlm.get("vision_end_token_id", base.tokens.vision_end)),
         action_placeholder=int(vlm.get("action_token_id", base.tokens.action_placeholder)),
     )
-    return base.replace(name=f"{base.name}@{path.name}", vision=vision, text=text, action=action, flow=flow, tokens=tokens)
+    return base.replace(
+        name=f"{base.name}@{path.name}", vision=vision, text=text, action=action, flow=flow, tokens=tokens
+    )
 
 
 def vlm_config(config: WallOSSConfig, source: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -244,31 +266,48 @@ def vlm_config(config: WallOSSConfig, source: Mapping[str, Any] | None = None) -
     t, v, a = config.text, config.vision, config.action
     rope = {"type": "mrope", "mrope_section": list(t.mrope_section)}
     text = {
-        "model_type": "qwen2_5_vl_text", "hidden_size": t.hidden_size, "num_hidden_layers": t.num_layers,
-        "num_attention_heads": t.num_heads, "num_key_value_heads": t.num_kv_heads,
-        "intermediate_size": t.intermediate_size, "vocab_size": config.total_vocab_size, "rms_norm_eps": t.rms_norm_eps,
-        "rope_theta": t.rope_theta, "rope_scaling": rope, "hidden_act": "silu", "tie_word_embeddings": True,
-        "pad_token_id": config.tokens.pad, "eos_token_id": config.tokens.im_end,
+        "model_type": "qwen2_5_vl_text",
+        "hidden_size": t.hidden_size,
+        "num_hidden_layers": t.num_layers,
+        "num_attention_heads": t.num_heads,
+        "num_key_value_heads": t.num_kv_heads,
+        "intermediate_size": t.intermediate_size,
+        "vocab_size": config.total_vocab_size,
+        "rms_norm_eps": t.rms_norm_eps,
+        "rope_theta": t.rope_theta,
+        "rope_scaling": rope,
+        "hidden_act": "silu",
+        "tie_word_embeddings": True,
+        "pad_token_id": config.tokens.pad,
+        "eos_token_id": config.tokens.im_end,
     }
     vision = {f.name: (list(x) if isinstance(x := getattr(v, f.name), tuple) else x) for f in dataclasses.fields(v)}
     out = dict(source or {})
-    out.update({
-        "model_type": "qwen2_5_vl",
-        "text_config": {**(out.get("text_config") or {}), **text},
-        "vision_config": {**(out.get("vision_config") or {}), **vision, "model_type": "qwen2_5_vl"},
-        "rope_scaling": rope,
-        "tie_word_embeddings": True,
-        "dim_inputs": [t.hidden_size, a.hidden_size],
-        "experts": [{"hidden_size": t.hidden_size, "intermediate_size": t.intermediate_size, "hidden_act": "silu"},
-                    {"hidden_size": a.hidden_size, "intermediate_size": a.intermediate_size, "hidden_act": "silu"}],
-        "action_hidden_size": a.hidden_size,
-        "noise_scheduler": {**(out.get("noise_scheduler") or {}), "beta_alpha": config.flow.beta_alpha,
-                            "beta_beta": config.flow.beta_beta, "s": config.flow.time_scale},
-        "image_token_id": config.tokens.image_pad,
-        "vision_start_token_id": config.tokens.vision_start,
-        "vision_end_token_id": config.tokens.vision_end,
-        "action_token_id": config.tokens.action_placeholder,
-    })
+    out.update(
+        {
+            "model_type": "qwen2_5_vl",
+            "text_config": {**(out.get("text_config") or {}), **text},
+            "vision_config": {**(out.get("vision_config") or {}), **vision, "model_type": "qwen2_5_vl"},
+            "rope_scaling": rope,
+            "tie_word_embeddings": True,
+            "dim_inputs": [t.hidden_size, a.hidden_size],
+            "experts": [
+                {"hidden_size": t.hidden_size, "intermediate_size": t.intermediate_size, "hidden_act": "silu"},
+                {"hidden_size": a.hidden_size, "intermediate_size": a.intermediate_size, "hidden_act": "silu"},
+            ],
+            "action_hidden_size": a.hidden_size,
+            "noise_scheduler": {
+                **(out.get("noise_scheduler") or {}),
+                "beta_alpha": config.flow.beta_alpha,
+                "beta_beta": config.flow.beta_beta,
+                "s": config.flow.time_scale,
+            },
+            "image_token_id": config.tokens.image_pad,
+            "vision_start_token_id": config.tokens.vision_start,
+            "vision_end_token_id": config.tokens.vision_end,
+            "action_token_id": config.tokens.action_placeholder,
+        }
+    )
     return out
 
 
@@ -283,8 +322,14 @@ class ReleaseLoadReport:
     resized: list[str] = field(default_factory=list)  # embedding grown by appended action-code rows
 
 
-def _check(groups: Mapping[str, list[str]], params: Mapping[str, torch.Tensor], shapes: Mapping[str, tuple],
-           layout: str, config: WallOSSConfig, path: Path) -> tuple[list[str], list[str]]:
+def _check(
+    groups: Mapping[str, list[str]],
+    params: Mapping[str, torch.Tensor],
+    shapes: Mapping[str, tuple],
+    layout: str,
+    config: WallOSSConfig,
+    path: Path,
+) -> tuple[list[str], list[str]]:
     """One error naming every missing, unexpected and mis-shaped tensor; -> (ignored, resized)."""
     missing, wrong, resized = [], [], []
     for key, ours in groups.items():
@@ -304,8 +349,11 @@ def _check(groups: Mapping[str, list[str]], params: Mapping[str, torch.Tensor], 
     ignored = [k for k in shapes if k not in known and (is_normaliser_key(k) or k == "lm_head.weight")]
     unexpected = sorted(set(shapes) - known - set(ignored))
     if missing or unexpected or wrong:
-        parts = [f"{len(x)} {label}: {', '.join(x[:12])}{' ...' if len(x) > 12 else ''}"
-                 for label, x in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", wrong)) if x]
+        parts = [
+            f"{len(x)} {label}: {', '.join(x[:12])}{' ...' if len(x) > 12 else ''}"
+            for label, x in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", wrong))
+            if x
+        ]
         raise PolicyError(f"{path} ({layout} layout) does not fit the model: " + "; ".join(parts))
     return ignored, resized
 
@@ -401,8 +449,10 @@ def release_tokenizer(path: str | Path, config: WallOSSConfig):
     try:
         return load_text_tokenizer(path, config.tokens)
     except PolicyError as exc:
-        raise PolicyError(f"{exc}; the model's ids come from {path / CONFIG_FILE} (action_token_id, "
-                          "image_token_id, vision_start/end_token_id) and the preset") from exc
+        raise PolicyError(
+            f"{exc}; the model's ids come from {path / CONFIG_FILE} (action_token_id, "
+            "image_token_id, vision_start/end_token_id) and the preset"
+        ) from exc
 
 
 # -- saving -----------------------------------------------------------------------------------------
@@ -413,12 +463,15 @@ def release_state_dict(model: nn.Module, layout: str = NATIVE) -> dict[str, torc
     if layout not in LAYOUTS:
         raise PolicyError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
     params = dict(model.named_parameters())
-    return {with_layout(key, layout): torch.cat([params[n].detach() for n in ours]).contiguous().cpu()
-            for key, ours in release_groups(model).items()}
+    return {
+        with_layout(key, layout): torch.cat([params[n].detach() for n in ours]).contiguous().cpu()
+        for key, ours in release_groups(model).items()
+    }
 
 
-def save_release(model: nn.Module, directory: str | Path, stats: Mapping[str, NormStats] | None = None,
-                 layout: str = NATIVE) -> Path:
+def save_release(
+    model: nn.Module, directory: str | Path, stats: Mapping[str, NormStats] | None = None, layout: str = NATIVE
+) -> Path:
     """Write ``model`` (and, given, the ``action`` / ``observation.state`` statistics) in a released layout.
 
     The native layout is what LeRobot's ``wall_oss_05`` loader reads; a model loaded from a
@@ -433,9 +486,16 @@ def save_release(model: nn.Module, directory: str | Path, stats: Mapping[str, No
         payload = vlm
     else:
         horizon = model.config.action.horizon
-        payload = {"type": "wall_oss_05", "max_action_dim": 26, "max_state_dim": 26, **source, "vlm_config": vlm,
-                   "chunk_size": horizon, "n_action_steps": min(int(source.get("n_action_steps", horizon)), horizon),
-                   "num_inference_timesteps": model.config.flow.num_steps}
+        payload = {
+            "type": "wall_oss_05",
+            "max_action_dim": 26,
+            "max_state_dim": 26,
+            **source,
+            "vlm_config": vlm,
+            "chunk_size": horizon,
+            "n_action_steps": min(int(source.get("n_action_steps", horizon)), horizon),
+            "num_inference_timesteps": model.config.flow.num_steps,
+        }
     (directory / CONFIG_FILE).write_text(json.dumps(payload, indent=2))
     write_release_tokenizer(model, directory)
     if stats:
@@ -504,11 +564,16 @@ def _stat_tensors(stats: Mapping[str, NormStats], features: tuple[str, ...]) -> 
 
 def write_release_stats(directory: Path, stats: Mapping[str, NormStats], processors: Mapping[str, dict] | None) -> None:
     """LeRobot's processor files: the normaliser reads state and action, the unnormaliser action."""
-    features = {f: {"type": "STATE" if f == STATE_FEATURE else "ACTION", "shape": [stats[f].dim]}
-                for f in (STATE_FEATURE, ACTION_FEATURE) if f in stats}
+    features = {
+        f: {"type": "STATE" if f == STATE_FEATURE else "ACTION", "shape": [stats[f].dim]}
+        for f in (STATE_FEATURE, ACTION_FEATURE)
+        if f in stats
+    }
     norm_map = {"VISUAL": "IDENTITY", "STATE": "QUANTILES", "ACTION": "QUANTILES"}
-    plans = ((PRE_FILE, "policy_preprocessor", NORMALIZER, (STATE_FEATURE, ACTION_FEATURE), 1.0),
-             (POST_FILE, "policy_postprocessor", UNNORMALIZER, (ACTION_FEATURE,), 0.0))
+    plans = (
+        (PRE_FILE, "policy_preprocessor", NORMALIZER, (STATE_FEATURE, ACTION_FEATURE), 1.0),
+        (POST_FILE, "policy_postprocessor", UNNORMALIZER, (ACTION_FEATURE,), 0.0),
+    )
     for file, name, registry, feats, eps in plans:
         pipeline = dict((processors or {}).get(file) or {"name": name, "steps": []})
         steps = [dict(s) for s in pipeline.get("steps", [])]
@@ -517,8 +582,12 @@ def write_release_stats(directory: Path, stats: Mapping[str, NormStats], process
             steps.append({"registry_name": registry})
             index = len(steps) - 1
         # eps as the release: q01 == q99 divides by one; the inverse keeps the zero range.
-        config = {"eps": eps, "norm_map": norm_map, **(steps[index].get("config") or {}),
-                  "features": {f: features[f] for f in feats if f in features} if registry == UNNORMALIZER else features}
+        config = {
+            "eps": eps,
+            "norm_map": norm_map,
+            **(steps[index].get("config") or {}),
+            "features": {f: features[f] for f in feats if f in features} if registry == UNNORMALIZER else features,
+        }
         state_file = f"{name}_step_{index}_{registry}.safetensors"
         steps[index] = {**steps[index], "config": config, "state_file": state_file}
         save_file(_stat_tensors(stats, feats), str(directory / state_file))

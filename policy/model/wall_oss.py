@@ -133,8 +133,10 @@ class WallOSS(nn.Module):
         offset = self.config.action_token_offset
         is_action = target >= offset
         weight = self.lm_head.weight  # (V_text + V_act, D)
-        return (_ce(h[is_action], weight[offset:], target[is_action] - offset),
-                _ce(h[~is_action], weight[:offset], target[~is_action]))
+        return (
+            _ce(h[is_action], weight[offset:], target[is_action] - offset),
+            _ce(h[~is_action], weight[:offset], target[~is_action]),
+        )
 
     # ----------------------------------------------------------------- inference
     @torch.no_grad()
@@ -194,7 +196,9 @@ class WallOSS(nn.Module):
         return weights_io.save_weights(self, directory)
 
     @classmethod
-    def build(cls, config: WallOSSConfig, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32) -> WallOSS:
+    def build(
+        cls, config: WallOSSConfig, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32
+    ) -> WallOSS:
         """Construct directly on ``device`` in ``dtype`` (no fp32 CPU copy of a 4B+ model first)."""
         previous = torch.get_default_dtype()
         torch.set_default_dtype(dtype)

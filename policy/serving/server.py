@@ -38,8 +38,11 @@ class PolicyServer:
             raise PolicyError(f"a request must be a map, got {type(request).__name__}")
         with self._lock:
             if request.get("type") == "ask":
-                return self.policy.answer(request.get("images") or {}, str(request.get("question") or ""),
-                                          int(request.get("max_new_tokens", 64)))
+                return self.policy.answer(
+                    request.get("images") or {},
+                    str(request.get("question") or ""),
+                    int(request.get("max_new_tokens", 64)),
+                )
             obs = request.get("obs", request)
             out = self.policy.infer(obs)
         return {"actions": out["actions"], "timing": dict(out["timing"])}

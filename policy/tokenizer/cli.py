@@ -45,8 +45,10 @@ def load_npz(path: str | Path) -> Arrays:
     """Read the documented arrays from an .npz (no pickled objects allowed)."""
     path = Path(path)
     if path.suffix != ".npz" or not path.is_file():
-        raise PolicyError(f"--data must be an existing .npz file with arrays {list(NPZ_KEYS)}, got {str(path)!r} "
-                          "(LeRobot dataset input is not supported by this entry point yet)")
+        raise PolicyError(
+            f"--data must be an existing .npz file with arrays {list(NPZ_KEYS)}, got {str(path)!r} "
+            "(LeRobot dataset input is not supported by this entry point yet)"
+        )
     with np.load(path, allow_pickle=False) as data:
         if "actions" not in data:
             raise PolicyError(f"{path} has no 'actions' array; found {sorted(data.files)}, expected {list(NPZ_KEYS)}")
@@ -69,8 +71,9 @@ def split(arrays: Arrays, val_frac: float, seed: int) -> tuple[Arrays, Arrays]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m policy.tokenizer", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m policy.tokenizer", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--data", required=True, help=".npz with actions, dof_mask, state, visual, next_obs")
     p.add_argument("--out", required=True, help="folder to save the tokenizer into")
     p.add_argument("--tokenizer", choices=("rvq", "fast"), default="rvq")
@@ -91,13 +94,25 @@ def _parser() -> argparse.ArgumentParser:
 
 def _train_rvq_cli(args: argparse.Namespace, train: Arrays, val: Arrays) -> dict[str, Any]:
     overrides = {k: v for k, v in (("num_levels", args.levels), ("codebook_size", args.codebook_size)) if v is not None}
-    dims = {"state_dim": train["state"].shape[1] if "state" in train else 0,
-            "visual_dim": train["visual"].shape[1] if "visual" in train else 0,
-            "next_obs_dim": train["next_obs"].shape[1] if "next_obs" in train else 0}
+    dims = {
+        "state_dim": train["state"].shape[1] if "state" in train else 0,
+        "visual_dim": train["visual"].shape[1] if "visual" in train else 0,
+        "next_obs_dim": train["next_obs"].shape[1] if "next_obs" in train else 0,
+    }
     config = make_config(args.preset, horizon=train["actions"].shape[1], **dims, **overrides)
-    tok, history = train_rvq(train["actions"], train.get("state"), train.get("visual"), args.steps,
-                             dof_mask=train["dof_mask"], next_obs=train.get("next_obs"), config=config,
-                             batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=args.device)
+    tok, history = train_rvq(
+        train["actions"],
+        train.get("state"),
+        train.get("visual"),
+        args.steps,
+        dof_mask=train["dof_mask"],
+        next_obs=train.get("next_obs"),
+        config=config,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        device=args.device,
+    )
     tok.save(args.out)
     by_depth = reconstruction_error_by_depth(tok.cpu(), val["actions"], val["dof_mask"], val.get("state"))
     for d, err in enumerate(by_depth, 1):

@@ -67,15 +67,20 @@ class FASTTokenizer:
         max_abs = int(np.abs(coeffs).max()) if coeffs.size else 0
         n_symbols = 2 * max_abs + 1
         if n_symbols > MAX_SYMBOLS:
-            raise PolicyError(f"scale={scale} yields coefficients up to ±{max_abs}, beyond the {MAX_SYMBOLS} "
-                              "symbols FAST can map; lower the scale or normalise the actions")
+            raise PolicyError(
+                f"scale={scale} yields coefficients up to ±{max_abs}, beyond the {MAX_SYMBOLS} "
+                "symbols FAST can map; lower the scale or normalise the actions"
+            )
         if vocab_size < n_symbols:
-            raise PolicyError(f"vocab_size={vocab_size} is smaller than the {n_symbols} base symbols "
-                              f"(coefficients ±{max_abs} at scale={scale}); raise vocab_size or lower scale")
+            raise PolicyError(
+                f"vocab_size={vocab_size} is smaller than the {n_symbols} base symbols "
+                f"(coefficients ±{max_abs} at scale={scale}); raise vocab_size or lower scale"
+            )
         alphabet = [chr(SYMBOL_BASE + i) for i in range(n_symbols)]
         bpe = Tokenizer(models.BPE())
-        trainer = trainers.BpeTrainer(vocab_size=vocab_size, min_frequency=min_frequency,
-                                      initial_alphabet=alphabet, show_progress=False)
+        trainer = trainers.BpeTrainer(
+            vocab_size=vocab_size, min_frequency=min_frequency, initial_alphabet=alphabet, show_progress=False
+        )
         strings = [_to_string(row, max_abs) for row in coeffs]
         bpe.train_from_iterator(strings, trainer=trainer)
         longest = max((len(e.ids) for e in bpe.encode_batch(strings)), default=1)
@@ -90,8 +95,9 @@ class FASTTokenizer:
         acts, mask = check_chunk(actions, dof_mask)
         if acts.shape[1] != self.horizon:
             raise PolicyError(f"this FAST tokenizer was fitted on H={self.horizon} frames, got H={acts.shape[1]}")
-        coeffs = np.clip(coefficients(acts.double().cpu().numpy(), mask.cpu().numpy(), self.scale),
-                         -self.max_abs, self.max_abs)
+        coeffs = np.clip(
+            coefficients(acts.double().cpu().numpy(), mask.cpu().numpy(), self.scale), -self.max_abs, self.max_abs
+        )
         out = np.full((coeffs.shape[0], self.num_tokens), PAD, dtype=np.int64)
         for i, enc in enumerate(self.bpe.encode_batch([_to_string(row, self.max_abs) for row in coeffs])):
             ids = enc.ids[: self.num_tokens]
@@ -131,8 +137,17 @@ class FASTTokenizer:
 
     # ----------------------------------------------------------------- persistence
     def save(self, directory: str | os.PathLike[str]) -> Path:
-        out = write_meta(directory, {"kind": self.kind, "format": 1, "horizon": self.horizon, "scale": self.scale,
-                                     "max_abs": self.max_abs, "num_tokens": self.num_tokens})
+        out = write_meta(
+            directory,
+            {
+                "kind": self.kind,
+                "format": 1,
+                "horizon": self.horizon,
+                "scale": self.scale,
+                "max_abs": self.max_abs,
+                "num_tokens": self.num_tokens,
+            },
+        )
         (out / BPE_FILE).write_text(self.bpe.to_str())
         return out
 
@@ -150,6 +165,7 @@ class FASTTokenizer:
         if missing:
             raise PolicyError(f"{Path(directory) / 'tokenizer.json'} lacks field(s) {missing}")
         return cls(bpe, int(meta["horizon"]), float(meta["scale"]), int(meta["max_abs"]), int(meta["num_tokens"]))
+
 
 def _to_string(row: np.ndarray, max_abs: int) -> str:
     return "".join(chr(SYMBOL_BASE + int(v) + max_abs) for v in row)

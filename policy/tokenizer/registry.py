@@ -32,8 +32,9 @@ def make_action_tokenizer(name: str, **cfg: Any) -> ActionTokenizer:
     try:
         signature.bind(**cfg)
     except TypeError as err:
-        raise PolicyError(f"bad arguments for action tokenizer {name!r}: {err}; "
-                          f"accepted: {list(signature.parameters)}") from err
+        raise PolicyError(
+            f"bad arguments for action tokenizer {name!r}: {err}; accepted: {list(signature.parameters)}"
+        ) from err
     return builder(**cfg)
 
 

@@ -77,17 +77,25 @@ def train_rvq(
     all_active = torch.ones(actions.shape[0] if actions.ndim else 0, ACTION_DIM, dtype=torch.bool)
     actions, mask = check_chunk(actions, all_active if dof_mask is None else dof_mask)
     n = actions.shape[0]
-    state, visual, nxt = (_optional(states, "states", n), _optional(visual_feats, "visual_feats", n),
-                          _optional(next_obs, "next_obs", n))
+    state, visual, nxt = (
+        _optional(states, "states", n),
+        _optional(visual_feats, "visual_feats", n),
+        _optional(next_obs, "next_obs", n),
+    )
     if steps < 1 or batch_size < 1:
         raise PolicyError(f"steps and batch_size must be >= 1, got steps={steps}, batch_size={batch_size}")
     torch.manual_seed(seed)
-    dims = {"state_dim": 0 if state is None else state.shape[1], "visual_dim": 0 if visual is None else visual.shape[1],
-            "next_obs_dim": 0 if nxt is None else nxt.shape[1]}
+    dims = {
+        "state_dim": 0 if state is None else state.shape[1],
+        "visual_dim": 0 if visual is None else visual.shape[1],
+        "next_obs_dim": 0 if nxt is None else nxt.shape[1],
+    }
     if tokenizer is None:
         tokenizer = RVQActionTokenizer(_config_for_data(config, preset, actions.shape[1], dims))
-        for (mean_buf, std_buf), stats in (((tokenizer.state_mean, tokenizer.state_std), _stats(state)),
-                                           ((tokenizer.next_mean, tokenizer.next_std), _stats(nxt))):
+        for (mean_buf, std_buf), stats in (
+            ((tokenizer.state_mean, tokenizer.state_std), _stats(state)),
+            ((tokenizer.next_mean, tokenizer.next_std), _stats(nxt)),
+        ):
             if stats is not None:
                 mean_buf.copy_(stats[0])
                 std_buf.copy_(stats[1])

@@ -69,8 +69,19 @@ class RVQConfig:
     w_next: float = 0.1
 
     def __post_init__(self) -> None:
-        positive = ("horizon", "dim", "heads", "encoder_layers", "decoder_layers", "num_queries",
-                    "num_levels", "codebook_size", "code_dim", "time_features", "align_dim")
+        positive = (
+            "horizon",
+            "dim",
+            "heads",
+            "encoder_layers",
+            "decoder_layers",
+            "num_queries",
+            "num_levels",
+            "codebook_size",
+            "code_dim",
+            "time_features",
+            "align_dim",
+        )
         bad = [f"{n}={getattr(self, n)}" for n in positive if getattr(self, n) < 1]
         bad += [f"{n}={getattr(self, n)}" for n in ("state_dim", "visual_dim", "next_obs_dim") if getattr(self, n) < 0]
         if self.horizon < 2:
@@ -86,8 +97,9 @@ class RVQConfig:
 RVQ_PRESETS: dict[str, RVQConfig] = {
     "base": RVQConfig(),
     "small": RVQConfig(dim=64, encoder_layers=1, decoder_layers=2, codebook_size=128, code_dim=16),
-    "tiny": RVQConfig(dim=32, heads=2, encoder_layers=1, decoder_layers=1, codebook_size=32, code_dim=8,
-                      time_features=8, align_dim=16),
+    "tiny": RVQConfig(
+        dim=32, heads=2, encoder_layers=1, decoder_layers=1, codebook_size=32, code_dim=8, time_features=8, align_dim=16
+    ),
 }
 
 
@@ -152,8 +164,9 @@ class RVQActionTokenizer(nn.Module):
         self.queries = nn.Parameter(torch.randn(cfg.num_queries, cfg.dim))
         self.encoder = cross_attention_stack(cfg, cfg.encoder_layers)
         self.to_code = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, cfg.code_dim))
-        self.rvq = ResidualVQ(cfg.num_levels, cfg.codebook_size, cfg.code_dim, cfg.ema_decay,
-                              cfg.dead_code_threshold, cfg.kmeans_iters)
+        self.rvq = ResidualVQ(
+            cfg.num_levels, cfg.codebook_size, cfg.code_dim, cfg.ema_decay, cfg.dead_code_threshold, cfg.kmeans_iters
+        )
         self.from_code = nn.Linear(cfg.code_dim, cfg.dim)
         self.latent_pos = nn.Parameter(torch.randn(cfg.num_queries, cfg.dim))
         self.dec_time = TimeEmbedding(cfg.time_features, cfg.dim)
@@ -163,11 +176,13 @@ class RVQActionTokenizer(nn.Module):
         self.action_align = nn.Linear(flat, cfg.align_dim) if cfg.visual_dim else None
         self.visual_align = (
             nn.Sequential(nn.LayerNorm(cfg.visual_dim), nn.Linear(cfg.visual_dim, cfg.align_dim))
-            if cfg.visual_dim else None
+            if cfg.visual_dim
+            else None
         )
         self.next_head = (
             nn.Sequential(nn.Linear(flat + cfg.dim, cfg.dim), nn.GELU(), nn.Linear(cfg.dim, cfg.next_obs_dim))
-            if cfg.next_obs_dim else None
+            if cfg.next_obs_dim
+            else None
         )
         # Normalisation statistics, fitted by train_rvq and saved with the weights.
         self.register_buffer("state_mean", torch.zeros(cfg.state_dim))
@@ -189,9 +204,7 @@ class RVQActionTokenizer(nn.Module):
         return self.no_state.device
 
     @torch.no_grad()
-    def encode(
-        self, actions: torch.Tensor, dof_mask: torch.Tensor, state: torch.Tensor | None = None
-    ) -> torch.Tensor:
+    def encode(self, actions: torch.Tensor, dof_mask: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         """(B, H, 26) normalised delta actions -> (B, num_tokens) codes in [0, vocab_size), level-major."""
         actions, dof_mask = check_chunk(actions, dof_mask)
         out_device = actions.device
@@ -257,8 +270,10 @@ class RVQActionTokenizer(nn.Module):
             return no_state
         state = torch.as_tensor(state, dtype=torch.float32, device=self.device)
         if state.shape != (batch, self.config.state_dim):
-            raise PolicyError(f"state must have shape (B, {self.config.state_dim}) = "
-                              f"{(batch, self.config.state_dim)}, got {tuple(state.shape)}")
+            raise PolicyError(
+                f"state must have shape (B, {self.config.state_dim}) = "
+                f"{(batch, self.config.state_dim)}, got {tuple(state.shape)}"
+            )
         obs = self.state_in((state - self.state_mean) / self.state_std)
         if drop and self.config.state_dropout > 0:
             keep = torch.rand(batch, 1, device=obs.device) >= self.config.state_dropout

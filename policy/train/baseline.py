@@ -67,8 +67,14 @@ def make_policy(tset, horizon: int):
     from lerobot.policies.act.modeling_act import ACTPolicy
 
     inputs, outputs = _features(tset)
-    config = ACTConfig(input_features=inputs, output_features=outputs, chunk_size=horizon, n_action_steps=horizon,
-                       pretrained_backbone_weights=None, device="cpu")
+    config = ACTConfig(
+        input_features=inputs,
+        output_features=outputs,
+        chunk_size=horizon,
+        n_action_steps=horizon,
+        pretrained_backbone_weights=None,
+        device="cpu",
+    )
     return ACTPolicy(config)
 
 
@@ -114,11 +120,18 @@ def _save(run: Path, step: int, policy, tset, config: BaselineConfig) -> Path:
     plan.prepare()
     policy.save_pretrained(str(plan.tmp / "model"))
     save_stats(tset.stats, plan.tmp / "norm_stats.json")
-    ckpt.write_json(plan.tmp / ckpt.TRAINER_FILE, {
-        "format": FORMAT, "step": step, "policy_type": config.policy, "model": "model",
-        "norm_stats": "norm_stats.json", "data_contract": tset.contract(),
-        "train_config": {**config.__dict__, "datasets": list(config.datasets)},
-    })
+    ckpt.write_json(
+        plan.tmp / ckpt.TRAINER_FILE,
+        {
+            "format": FORMAT,
+            "step": step,
+            "policy_type": config.policy,
+            "model": "model",
+            "norm_stats": "norm_stats.json",
+            "data_contract": tset.contract(),
+            "train_config": {**config.__dict__, "datasets": list(config.datasets)},
+        },
+    )
     return plan.commit()
 
 
@@ -133,8 +146,11 @@ def train_baseline(config: BaselineConfig, progress: bool = True) -> dict[str, A
     sources = open_sources(config.datasets)
     fps = common_fps(sources)
     # The horizon and filtering of Wall-OSS's pipeline: one second of frames (the model config only caps it).
-    tset = TrainingSet(sources, WallOSSConfig.preset("debug").with_fps(fps),
-                       PipelineConfig(multimodal_ratio=0.0, seed=config.seed, image_shift=config.image_shift))
+    tset = TrainingSet(
+        sources,
+        WallOSSConfig.preset("debug").with_fps(fps),
+        PipelineConfig(multimodal_ratio=0.0, seed=config.seed, image_shift=config.image_shift),
+    )
     policy = make_policy(tset, tset.horizon(sources[0]))
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     batches = _Batches(tset, config.batch_size, config.image_shift, config.seed)
@@ -153,8 +169,10 @@ def train_baseline(config: BaselineConfig, progress: bool = True) -> dict[str, A
         grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
         optimizer.step()
         step += 1
-        metrics.write(json.dumps({"step": step, "time": time.time(), "loss": float(loss), **parts,
-                                  "grad_norm": float(grad_norm)}) + "\n")
+        metrics.write(
+            json.dumps({"step": step, "time": time.time(), "loss": float(loss), **parts, "grad_norm": float(grad_norm)})
+            + "\n"
+        )
         metrics.flush()  # live curves (the Train panel) read it while the run goes on
         bar.update(1)
         if config.save_every_minutes and time.monotonic() - last_save >= 60 * config.save_every_minutes:
@@ -164,16 +182,23 @@ def train_baseline(config: BaselineConfig, progress: bool = True) -> dict[str, A
     bar.close()
     metrics.close()
     final = _save(run, step, policy, tset, config)
-    return {"checkpoint": str(final), "steps": step, "seconds": round(time.monotonic() - t0, 1),
-            "parameters": sum(p.numel() for p in policy.parameters())}
+    return {
+        "checkpoint": str(final),
+        "steps": step,
+        "seconds": round(time.monotonic() - t0, 1),
+        "parameters": sum(p.numel() for p in policy.parameters()),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     from sim.env_defaults import configure_environment
 
     configure_environment()
-    ap = argparse.ArgumentParser(prog="python -m policy.train.baseline", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m policy.train.baseline",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--dataset", action="append", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--policy", default="act")
@@ -186,9 +211,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
-    cfg = BaselineConfig(datasets=tuple(args.dataset), out=args.out, policy=args.policy, steps=args.steps,
-                         minutes=args.minutes, save_every_minutes=args.save_every_minutes, batch_size=args.batch_size,
-                         lr=args.lr, image_shift=args.image_shift, seed=args.seed, threads=args.threads)
+    cfg = BaselineConfig(
+        datasets=tuple(args.dataset),
+        out=args.out,
+        policy=args.policy,
+        steps=args.steps,
+        minutes=args.minutes,
+        save_every_minutes=args.save_every_minutes,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        image_shift=args.image_shift,
+        seed=args.seed,
+        threads=args.threads,
+    )
     print(json.dumps(train_baseline(cfg)))
     return 0
 

@@ -23,10 +23,14 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     from policy.config import WallOSSConfig
 
     p.add_argument("--dataset", action="append", metavar="DIR", help="LeRobot dataset folder (repeat for several)")
-    p.add_argument("--suite", action="append", metavar="SUITE",
-                   help="multi-task: add DATA_ROOT/<robot>_<task> for every task of a named suite of the report "
-                        "(zero-shot, finetune-19, multitask-10, ...; repeatable); record them with "
-                        "`wall-studio demos --suite SUITE --root DATA_ROOT`")
+    p.add_argument(
+        "--suite",
+        action="append",
+        metavar="SUITE",
+        help="multi-task: add DATA_ROOT/<robot>_<task> for every task of a named suite of the report "
+        "(zero-shot, finetune-19, multitask-10, ...; repeatable); record them with "
+        "`wall-studio demos --suite SUITE --root DATA_ROOT`",
+    )
     p.add_argument("--data-root", metavar="DATA_ROOT", help="with --suite: the folder holding the datasets")
     p.add_argument("--robot", help="with --suite: the robot whose datasets to use (default aloha)")
     p.add_argument("--out", required=True, metavar="RUN_DIR", help="run folder: checkpoints/, metrics.jsonl, latest")
@@ -34,23 +38,40 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="optimizer steps in total (default 1000)")
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR from its latest checkpoint")
     p.add_argument("--save-every", type=int, help="checkpoint every K steps (default 500; always at the end)")
-    p.add_argument("--init", metavar="CHECKPOINT_OR_QWEN_DIR",
-                   help="start from a WallOSS checkpoint, a released Wall-OSS-0.5 folder (either layout) or a Qwen2.5-VL folder")
-    p.add_argument("--init-stats", choices=("release", "dataset"),
-                   help="with a released --init: its q01/q99 statistics (default) or the dataset's")
-    p.add_argument("--lr", type=float, help="peak learning rate of AdamW and Muon (default: the recipe's, "
-                                            "5e-5 fine-tuning with --init, 1e-3 from scratch)")
-    p.add_argument("--freeze-embeddings", action=argparse.BooleanOptionalAction, default=None,
-                   help="keep the token embedding / tied LM head fixed (default: frozen from scratch, "
-                        "trained when fine-tuning)")
-    p.add_argument("--image-shift", type=int, help="train-time random image shift in pixels (default: 4 from "
-                                                   "scratch, 0 fine-tuning)")
+    p.add_argument(
+        "--init",
+        metavar="CHECKPOINT_OR_QWEN_DIR",
+        help="start from a WallOSS checkpoint, a released Wall-OSS-0.5 folder (either layout) or a Qwen2.5-VL folder",
+    )
+    p.add_argument(
+        "--init-stats",
+        choices=("release", "dataset"),
+        help="with a released --init: its q01/q99 statistics (default) or the dataset's",
+    )
+    p.add_argument(
+        "--lr",
+        type=float,
+        help="peak learning rate of AdamW and Muon (default: the recipe's, "
+        "5e-5 fine-tuning with --init, 1e-3 from scratch)",
+    )
+    p.add_argument(
+        "--freeze-embeddings",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="keep the token embedding / tied LM head fixed (default: frozen from scratch, trained when fine-tuning)",
+    )
+    p.add_argument(
+        "--image-shift",
+        type=int,
+        help="train-time random image shift in pixels (default: 4 from scratch, 0 fine-tuning)",
+    )
     p.add_argument("--batch-size", type=int, help="samples per step and process (default 8)")
     p.add_argument("--warmup-steps", type=int, help="linear warm-up steps (default 10%% of the steps, at most 100)")
     p.add_argument("--seed", type=int, help="seed of data order, noise and init (default 0)")
     p.add_argument("--flow-only", action="store_const", const=True, help="ablation: drop the action-token CE")
-    p.add_argument("--stop-gradient", action="store_const", const=True,
-                   help="ablation: the flow loss does not reach the VL expert")
+    p.add_argument(
+        "--stop-gradient", action="store_const", const=True, help="ablation: the flow loss does not reach the VL expert"
+    )
     p.add_argument("--tokenizer", help="rvq | fast (fitted on the data) or a saved tokenizer folder (default rvq)")
     p.add_argument("--tokenizer-steps", type=int, help="RVQ tokenizer training steps (default 500)")
     p.add_argument("--loss", choices=("action", "velocity"), help="flow loss space (default action)")
@@ -59,9 +80,11 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--grad-share-every", type=int, help="gradient-share analysis every K steps (default 50; 0 off)")
     p.add_argument("--device", help="auto | cpu | cuda (default auto)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.epilog = ("Recipes: without --init, training starts from scratch (lr 1e-3, the token embedding and tied LM "
-                "head frozen, 4 px random image shifts); with --init it fine-tunes (the report's lr 5e-5, nothing "
-                "frozen, no shifts). --lr, --[no-]freeze-embeddings and --image-shift override the recipe.")
+    p.epilog = (
+        "Recipes: without --init, training starts from scratch (lr 1e-3, the token embedding and tied LM "
+        "head frozen, 4 px random image shifts); with --init it fine-tunes (the report's lr 5e-5, nothing "
+        "frozen, no shifts). --lr, --[no-]freeze-embeddings and --image-shift override the recipe."
+    )
     return p
 
 
@@ -94,9 +117,11 @@ def suite_datasets(suites: list[str], data_root: str | None, robot: str | None) 
     folders = [Path(data_root) / f"{robot}_{t}" for t in tasks]
     missing = [f.name for f in folders if not (f / "meta" / "info.json").is_file()]
     if missing:
-        raise PolicyError(f"--suite {' '.join(suites)}: no recorded dataset for {', '.join(missing)} under "
-                          f"{data_root}; record them with `wall-studio demos --suite {suites[0]} --root {data_root}"
-                          f" --robot {robot}`")
+        raise PolicyError(
+            f"--suite {' '.join(suites)}: no recorded dataset for {', '.join(missing)} under "
+            f"{data_root}; record them with `wall-studio demos --suite {suites[0]} --root {data_root}"
+            f" --robot {robot}`"
+        )
     return tuple(str(f) for f in folders)
 
 

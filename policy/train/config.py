@@ -31,8 +31,10 @@ class Recipe:
 # 150k rows of random vectors either way, and its dense gradient and optimizer step cost more than a
 # small model's whole forward and backward on a CPU); a few pixels of random shift, since a vision
 # tower learning from a few dozen demos otherwise memorises pixel positions.
-RECIPES = {"fine-tune": Recipe(lr=5e-5, freeze_embeddings=False, image_shift=0),
-           "from-scratch": Recipe(lr=1e-3, freeze_embeddings=True, image_shift=4)}
+RECIPES = {
+    "fine-tune": Recipe(lr=5e-5, freeze_embeddings=False, image_shift=0),
+    "from-scratch": Recipe(lr=1e-3, freeze_embeddings=True, image_shift=4),
+}
 
 
 @dataclass(frozen=True)
@@ -78,12 +80,19 @@ class TrainConfig:
             raise PolicyError(f"unknown preset {self.preset!r}; presets: {', '.join(WallOSSConfig.presets())}")
         if self.loss not in FlowConfig.LOSSES:
             raise PolicyError(f"unknown loss {self.loss!r}; choices: {', '.join(FlowConfig.LOSSES)}")
-        positive = {"steps": self.steps, "save_every": self.save_every, "batch_size": self.batch_size,
-                    "log_every": self.log_every, "tokenizer_steps": self.tokenizer_steps}
+        positive = {
+            "steps": self.steps,
+            "save_every": self.save_every,
+            "batch_size": self.batch_size,
+            "log_every": self.log_every,
+            "tokenizer_steps": self.tokenizer_steps,
+        }
         bad = [f"{k}={v}" for k, v in positive.items() if v < 1]
         if bad or self.lr <= 0 or self.max_grad_norm <= 0 or self.grad_share_every < 0:
-            raise PolicyError(f"need positive steps/save_every/batch_size/log_every/tokenizer_steps, lr and "
-                              f"max_grad_norm, and grad_share_every >= 0; got {', '.join(bad) or 'a bad lr/clip'}")
+            raise PolicyError(
+                f"need positive steps/save_every/batch_size/log_every/tokenizer_steps, lr and "
+                f"max_grad_norm, and grad_share_every >= 0; got {', '.join(bad) or 'a bad lr/clip'}"
+            )
         if not 0.0 <= self.mm_ratio <= 1.0:
             raise PolicyError(f"mm_ratio must lie in [0, 1], got {self.mm_ratio}")
         if self.warmup_steps is not None and not 0 <= self.warmup_steps <= self.steps:
@@ -120,8 +129,11 @@ class TrainConfig:
 
     def resumed_with(self, given: dict[str, Any]) -> TrainConfig:
         """This (saved) config with the CLI's explicitly given values, which must not change the run."""
-        clash = {k: (getattr(self, k), v) for k, v in given.items()
-                 if k not in self.RESUME_MAY_CHANGE and k != "out" and _norm(getattr(self, k)) != _norm(v)}
+        clash = {
+            k: (getattr(self, k), v)
+            for k, v in given.items()
+            if k not in self.RESUME_MAY_CHANGE and k != "out" and _norm(getattr(self, k)) != _norm(v)
+        }
         if clash:
             detail = ", ".join(f"{k}: saved {a!r}, given {b!r}" for k, (a, b) in clash.items())
             raise PolicyError(f"--resume continues the saved run; these options differ from it: {detail}")

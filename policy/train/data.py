@@ -31,7 +31,7 @@ IMAGE_PREFIX = "observation.images."
 def dataset_cameras(root: Path) -> tuple[str, ...]:
     """Camera names of a Wall Studio recording (its ``observation.images.<camera>`` features)."""
     info = json.loads((root / "meta" / "info.json").read_text())
-    return tuple(k[len(IMAGE_PREFIX):] for k in info.get("features", {}) if k.startswith(IMAGE_PREFIX))
+    return tuple(k[len(IMAGE_PREFIX) :] for k in info.get("features", {}) if k.startswith(IMAGE_PREFIX))
 
 
 def source_mapping(root: Path) -> SourceMapping:
@@ -65,9 +65,7 @@ def common_fps(sources: Sequence[LeRobotSource]) -> int:
     return rates[0]
 
 
-def tokenizer_chunks(
-    training_set: TrainingSet, max_chunks: int = 4096, seed: int = 0
-) -> tuple[np.ndarray, np.ndarray]:
+def tokenizer_chunks(training_set: TrainingSet, max_chunks: int = 4096, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Normalised (N, H, 26) chunks and (N, 26) DoF masks from the drawable frames, to fit a tokenizer."""
     rng = np.random.default_rng(seed)
     anchors = [(e, int(f)) for e, frames in enumerate(training_set.kept) for f in frames]
@@ -105,10 +103,14 @@ class BatchStream:
             for draw in self._draws:
                 # The sampler advanced its position past this draw before yielding it.
                 position = self.sampler.position - 1
-                return self.dataset.sample(draw.episode, draw.frame, self.dataset.draw_rng(self.sampler.epoch, position))
+                return self.dataset.sample(
+                    draw.episode, draw.frame, self.dataset.draw_rng(self.sampler.epoch, position)
+                )
             self._draws = iter(self.sampler)
-        raise PolicyError(f"rank {self.sampler.rank} gets no draws in an epoch of this data "
-                          f"({self.sampler.world_size} processes); raise the epoch size or use fewer processes")
+        raise PolicyError(
+            f"rank {self.sampler.rank} gets no draws in an epoch of this data "
+            f"({self.sampler.world_size} processes); raise the epoch size or use fewer processes"
+        )
 
     def __iter__(self) -> Iterator[Batch]:
         return self

@@ -54,7 +54,8 @@ def _env_int(name: str, default: int) -> int:
 def init_distributed(device: str | None = None) -> DistInfo:
     """Join torchrun's process group when launched by it; pick the device (``cuda:LOCAL_RANK`` or cpu)."""
     world = _env_int("WORLD_SIZE", 1)
-    rank, local = _env_int("RANK", 0), _env_int("LOCAL_RANK", 0)
+    _env_int("RANK", 0)  # a malformed RANK fails here, with its name, not inside init_process_group
+    local = _env_int("LOCAL_RANK", 0)
     want_cuda = torch.cuda.is_available() if device in (None, "auto") else device.startswith("cuda")
     if want_cuda and not torch.cuda.is_available():
         raise PolicyError(f"device {device!r} asked for but CUDA is not available; choices: cpu, auto")

@@ -48,9 +48,7 @@ FORMAT = "dmuon-v1"
 class DMuon:
     """Owner-sharded Muon over ``params`` (2-D tensors or param-group dicts) on ``group``."""
 
-    def __init__(
-        self, params: ParamsLike, group: collectives.ProcessGroup | None = None, **muon_kwargs: Any
-    ) -> None:
+    def __init__(self, params: ParamsLike, group: collectives.ProcessGroup | None = None, **muon_kwargs: Any) -> None:
         if not (dist.is_available() and dist.is_initialized()):
             raise PolicyError(
                 "DMuon needs torch.distributed initialised (gloo or nccl); use the 'local' runtime otherwise"
@@ -64,9 +62,7 @@ class DMuon:
         self.owners = assign_owners_lpt([newton_schulz_cost(p.shape) for p in self.params], self.world_size)
         self._src = [dist.get_global_rank(group, o) if group is not None else o for o in self.owners]
         self._index = {id(p): i for i, p in enumerate(self.params)}
-        owned_groups = [
-            {**group_, "params": [p for p in group_["params"] if self._owns(p)]} for group_ in self.groups
-        ]
+        owned_groups = [{**group_, "params": [p for p in group_["params"] if self._owns(p)]} for group_ in self.groups]
         # Empty groups are kept so group i here is group i everywhere (LR schedules, checkpoints).
         self.optimizer = torch.optim.Muon(owned_groups, **muon_kwargs)
         self._pending: dict[int, dist.Work] = {}

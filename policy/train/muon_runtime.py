@@ -59,9 +59,7 @@ class LocalMuon:
 
     FORMAT = "muon-local-v1"
 
-    def __init__(
-        self, params: ParamsLike, group: collectives.ProcessGroup | None = None, **muon_kwargs: Any
-    ) -> None:
+    def __init__(self, params: ParamsLike, group: collectives.ProcessGroup | None = None, **muon_kwargs: Any) -> None:
         groups = as_param_groups(params, "Muon params")
         self.params = flat_params(groups)
         check_matrices(self.params, "Muon")
@@ -106,9 +104,7 @@ class ReplicatedMuon(LocalMuon):
 
     FORMAT = "muon-replicated-v1"
 
-    def __init__(
-        self, params: ParamsLike, group: collectives.ProcessGroup | None = None, **muon_kwargs: Any
-    ) -> None:
+    def __init__(self, params: ParamsLike, group: collectives.ProcessGroup | None = None, **muon_kwargs: Any) -> None:
         groups = as_param_groups(params, "Muon params")
         self.params = flat_params(groups)
         check_matrices(self.params, "Muon")

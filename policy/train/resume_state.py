@@ -55,8 +55,13 @@ def rng_state() -> dict[str, Any]:
     py_state = random.getstate()
     state: dict[str, Any] = {
         "torch": torch.get_rng_state(),
-        "numpy": {"name": np_state[0], "key": np_state[1].tolist(), "pos": int(np_state[2]),
-                  "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
+        "numpy": {
+            "name": np_state[0],
+            "key": np_state[1].tolist(),
+            "pos": int(np_state[2]),
+            "has_gauss": int(np_state[3]),
+            "cached_gaussian": float(np_state[4]),
+        },
         "python": {"version": py_state[0], "state": list(py_state[1]), "gauss": py_state[2]},
     }
     if torch.cuda.is_available() and torch.cuda.is_initialized():
@@ -67,8 +72,9 @@ def rng_state() -> dict[str, Any]:
 def set_rng_state(state: dict[str, Any]) -> None:
     torch.set_rng_state(state["torch"].to(torch.uint8))
     n = state["numpy"]
-    np.random.set_state((n["name"], np.asarray(n["key"], dtype=np.uint32), n["pos"], n["has_gauss"],
-                         n["cached_gaussian"]))
+    np.random.set_state(
+        (n["name"], np.asarray(n["key"], dtype=np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+    )
     p = state["python"]
     random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
     if "cuda" in state and torch.cuda.is_available():
@@ -147,9 +153,7 @@ class SavePlan:
         return self.final
 
 
-def save_rank_files(
-    directory: Path, rank: int, optimizer_state: dict[str, Any], data_state: dict[str, Any]
-) -> None:
+def save_rank_files(directory: Path, rank: int, optimizer_state: dict[str, Any], data_state: dict[str, Any]) -> None:
     """This rank's shard: optimizer state (DMuon keeps only owned matrices per rank), RNG, data position."""
     save_state(optimizer_state, directory / f"optimizer_rank{rank}")
     save_state(rng_state(), directory / f"rng_rank{rank}")
@@ -177,16 +181,19 @@ def save_main_files(
         save_stats(directory / "norm_stats.json")
     if save_tokenizer is not None:
         save_tokenizer(directory / "tokenizer")
-    write_json(directory / TRAINER_FILE, {
-        "format": FORMAT,
-        "step": step,
-        "world_size": world_size,
-        "train_config": train_config,
-        "model": "model",
-        "norm_stats": "norm_stats.json" if save_stats is not None else None,
-        "tokenizer": "tokenizer" if save_tokenizer is not None else None,
-        "data_contract": data_contract,
-    })
+    write_json(
+        directory / TRAINER_FILE,
+        {
+            "format": FORMAT,
+            "step": step,
+            "world_size": world_size,
+            "train_config": train_config,
+            "model": "model",
+            "norm_stats": "norm_stats.json" if save_stats is not None else None,
+            "tokenizer": "tokenizer" if save_tokenizer is not None else None,
+            "data_contract": data_contract,
+        },
+    )
 
 
 # -- loading --------------------------------------------------------------------------------------

@@ -24,8 +24,7 @@ import torch
 from tqdm.auto import tqdm
 
 from policy.config import WallOSSConfig
-from policy.data.normalize import load_stats, save_stats
-from policy.data.normalize import NormStats
+from policy.data.normalize import NormStats, load_stats, save_stats
 from policy.data.pipeline import ACTION_STATS, PipelineConfig, TrainingSet, WallDataset
 from policy.data.seeding import seed_everything, worker_seed
 from policy.errors import PolicyError
@@ -33,8 +32,8 @@ from policy.model import WallOSS
 from policy.model.release import ACTION_FEATURE, STATE_FEATURE, is_release_dir, read_release_stats
 from policy.params import optimizer_params
 from policy.sequence import SequenceBuilder
-from policy.train import resume_state as ckpt
 from policy.train import distributed
+from policy.train import resume_state as ckpt
 from policy.train.collectives import broadcast_module_
 from policy.train.config import TOKENIZER_KINDS, TrainConfig
 from policy.train.data import BatchStream, common_fps, epoch_size, open_sources, tokenizer_chunks
@@ -55,15 +54,19 @@ def _is_train_checkpoint(path: Path) -> bool:
     return (path / ckpt.TRAINER_FILE).is_file()
 
 
-def resolve_run(config: TrainConfig, resume: bool, given: dict[str, Any]) -> tuple[TrainConfig, ckpt.LoadedCheckpoint | None]:
+def resolve_run(
+    config: TrainConfig, resume: bool, given: dict[str, Any]
+) -> tuple[TrainConfig, ckpt.LoadedCheckpoint | None]:
     """The config to run and the checkpoint to continue from (None: a fresh run)."""
     run_dir = Path(config.out)
     found = ckpt.latest_checkpoint(run_dir)
     if found is None:
         return config, None
     if not resume:
-        raise PolicyError(f"{run_dir} already holds a run (last checkpoint {found.name}); "
-                          "pass --resume to continue it or choose another --out")
+        raise PolicyError(
+            f"{run_dir} already holds a run (last checkpoint {found.name}); "
+            "pass --resume to continue it or choose another --out"
+        )
     loaded = ckpt.open_checkpoint(found)
     saved = TrainConfig.from_dict(loaded.meta["train_config"])
     return saved.resumed_with(given), loaded
@@ -76,14 +79,17 @@ def load_or_fit_tokenizer(config: TrainConfig, training_set: TrainingSet, preset
     path = Path(config.tokenizer).expanduser()
     if config.tokenizer not in TOKENIZER_KINDS:
         if not path.is_dir():
-            raise PolicyError(f"--tokenizer {config.tokenizer!r} is neither a kind ({', '.join(TOKENIZER_KINDS)}) "
-                              "nor a saved tokenizer folder")
+            raise PolicyError(
+                f"--tokenizer {config.tokenizer!r} is neither a kind ({', '.join(TOKENIZER_KINDS)}) "
+                "nor a saved tokenizer folder"
+            )
         return load_action_tokenizer(path)
     chunks, masks = tokenizer_chunks(training_set, seed=config.seed)
     if config.tokenizer == "fast":
         return make_action_tokenizer("fast", actions=chunks, dof_mask=masks)
-    tokenizer, _ = train_rvq(chunks, steps=config.tokenizer_steps, dof_mask=masks, preset=model_dim_preset,
-                             seed=config.seed, progress=False)
+    tokenizer, _ = train_rvq(
+        chunks, steps=config.tokenizer_steps, dof_mask=masks, preset=model_dim_preset, seed=config.seed, progress=False
+    )
     return tokenizer
 
 
@@ -92,8 +98,9 @@ def rvq_preset_for(model_preset: str) -> str:
     return "tiny" if model_preset == "debug" else "base"
 
 
-def build_model(config: TrainConfig, model_config: WallOSSConfig, resume_from: ckpt.LoadedCheckpoint | None,
-                device: torch.device) -> WallOSS:
+def build_model(
+    config: TrainConfig, model_config: WallOSSConfig, resume_from: ckpt.LoadedCheckpoint | None, device: torch.device
+) -> WallOSS:
     if resume_from is not None:
         model = WallOSS.from_pretrained(resume_from.model_dir, device=device)
     elif config.init is None:
@@ -114,8 +121,10 @@ def _init_model(path: Path, model_config: WallOSSConfig, device: torch.device) -
         path = path / "model"
     meta = path / "config.json"
     if not meta.is_file():
-        raise PolicyError(f"--init {path} has no config.json: give a WallOSS checkpoint, a released Wall-OSS-0.5 "
-                          "folder or a Qwen2.5-VL folder")
+        raise PolicyError(
+            f"--init {path} has no config.json: give a WallOSS checkpoint, a released Wall-OSS-0.5 "
+            "folder or a Qwen2.5-VL folder"
+        )
     if is_release_dir(path):  # released dims; the run's horizon, action codes and losses
         return WallOSS.from_wall_oss(path, model_config, device=device, dtype=torch.float32)
     if "format" in json.loads(meta.read_text()):
@@ -127,14 +136,18 @@ def _init_model(path: Path, model_config: WallOSSConfig, device: torch.device) -
 
 def _check_compatible(loaded: WallOSSConfig, wanted: WallOSSConfig, path: Path) -> None:
     """The checkpoint must fit this run's data and tokenizer (horizon, action vocabulary)."""
-    pairs = {"action horizon": (loaded.action.horizon, wanted.action.horizon),
-             "action vocabulary": (loaded.action_vocab_size, wanted.action_vocab_size),
-             "action tokens": (loaded.num_action_tokens, wanted.num_action_tokens)}
+    pairs = {
+        "action horizon": (loaded.action.horizon, wanted.action.horizon),
+        "action vocabulary": (loaded.action_vocab_size, wanted.action_vocab_size),
+        "action tokens": (loaded.num_action_tokens, wanted.num_action_tokens),
+    }
     bad = {k: v for k, v in pairs.items() if v[0] != v[1]}
     if bad:
         detail = ", ".join(f"{k} {a} (checkpoint) vs {b} (this run)" for k, (a, b) in bad.items())
-        raise PolicyError(f"--init {path} does not fit this run: {detail}; reuse its tokenizer with "
-                          f"--tokenizer {path.parent / TOKENIZER_DIR} or record data at its rate")
+        raise PolicyError(
+            f"--init {path} does not fit this run: {detail}; reuse its tokenizer with "
+            f"--tokenizer {path.parent / TOKENIZER_DIR} or record data at its rate"
+        )
 
 
 def release_start_stats(data: dict[str, NormStats], release: dict[str, NormStats]) -> dict[str, NormStats]:
@@ -151,9 +164,14 @@ def release_start_stats(data: dict[str, NormStats], release: dict[str, NormStats
 
 def build_optim(model: WallOSS, config: TrainConfig, info: distributed.DistInfo) -> tuple[TrainOptimizer, list]:
     muon, adamw = optimizer_params(model)
-    optim_cfg = OptimConfig(lr=config.lr, muon_lr=config.lr, weight_decay=config.weight_decay,
-                            max_grad_norm=config.max_grad_norm, warmup_steps=config.warmup,
-                            runtime=distributed.muon_runtime(info))
+    optim_cfg = OptimConfig(
+        lr=config.lr,
+        muon_lr=config.lr,
+        weight_decay=config.weight_decay,
+        max_grad_norm=config.max_grad_norm,
+        warmup_steps=config.warmup,
+        runtime=distributed.muon_runtime(info),
+    )
     optimizer = build_optimizer(muon, adamw, optim_cfg, group=distributed.optimizer_group(info))
     return optimizer, build_schedule(optimizer, optim_cfg, config.steps)
 
@@ -170,8 +188,9 @@ class StepResult:
 class Trainer:
     """Builds everything from a :class:`TrainConfig`, then :meth:`run` trains to ``config.steps``."""
 
-    def __init__(self, config: TrainConfig, resume: bool = False, given: dict[str, Any] | None = None,
-                 progress: bool = True) -> None:
+    def __init__(
+        self, config: TrainConfig, resume: bool = False, given: dict[str, Any] | None = None, progress: bool = True
+    ) -> None:
         self.info = distributed.init_distributed(config.device)
         self.config, self.resume_from = resolve_run(config, resume, given or {})
         self.run_dir = Path(self.config.out)
@@ -199,12 +218,18 @@ class Trainer:
         sources = open_sources(cfg.datasets)
         base = WallOSSConfig.preset(cfg.preset).with_fps(common_fps(sources))
         stats = load_stats(self.resume_from.stats_path) if self.resume_from is not None else None
-        pipeline = PipelineConfig(multimodal_ratio=cfg.mm_ratio, seed=cfg.seed, image_shift=cfg.image_shift,
-                                  epoch_trajectories=epoch_size(sources, info.world_size))
+        pipeline = PipelineConfig(
+            multimodal_ratio=cfg.mm_ratio,
+            seed=cfg.seed,
+            image_shift=cfg.image_shift,
+            epoch_trajectories=epoch_size(sources, info.world_size),
+        )
         self.training_set = TrainingSet(sources, base, pipeline, stats)
         self.release_init = self._release_init()
         if self.release_init is not None and stats is None and cfg.init_stats == "release":
-            self.training_set.stats = release_start_stats(self.training_set.stats, read_release_stats(self.release_init))
+            self.training_set.stats = release_start_stats(
+                self.training_set.stats, read_release_stats(self.release_init)
+            )
         self.tokenizer = self._tokenizer(base)
         model_config = cfg.model_config(base.with_action_tokenizer(self.tokenizer))
         model = build_model(cfg, model_config, self.resume_from, info.device)
@@ -252,8 +277,9 @@ class Trainer:
             from policy.tokenizer import load_action_tokenizer
 
             return load_action_tokenizer(init / TOKENIZER_DIR)  # fine-tune a trained checkpoint with its own codes
-        return load_or_fit_tokenizer(self.config, self.training_set, self.config.preset,
-                                     rvq_preset_for(self.config.preset))
+        return load_or_fit_tokenizer(
+            self.config, self.training_set, self.config.preset, rvq_preset_for(self.config.preset)
+        )
 
     def _restore(self, loaded: ckpt.LoadedCheckpoint) -> None:
         rank = self.info.rank
@@ -300,8 +326,12 @@ class Trainer:
         ckpt.save_rank_files(plan.tmp, self.info.rank, self.optimizer.state_dict(), self.stream.state_dict())
         if self.info.is_main:
             ckpt.save_main_files(
-                plan.tmp, step, self.info.world_size, self._save_model,
-                self.schedulers, self.config.to_dict(),
+                plan.tmp,
+                step,
+                self.info.world_size,
+                self._save_model,
+                self.schedulers,
+                self.config.to_dict(),
                 lambda path: save_stats(self.training_set.stats, path),
                 self.tokenizer.save,
                 self.training_set.contract(),
@@ -337,14 +367,22 @@ class Trainer:
     def run(self) -> dict[str, Any]:
         cfg = self.config
         writer = MetricsWriter(self.run_dir / METRICS_FILE) if self.info.is_main else None
-        bar = tqdm(total=cfg.steps, initial=self.start_step, desc="train", unit="step",
-                   disable=not self.progress or not sys.stderr.isatty())
+        bar = tqdm(
+            total=cfg.steps,
+            initial=self.start_step,
+            desc="train",
+            unit="step",
+            disable=not self.progress or not sys.stderr.isatty(),
+        )
         last: dict[str, float] = {}
         if self.info.is_main:
             start = f"resuming at step {self.start_step}" if self.start_step else "starting"
-            print(f"{start}: {cfg.steps} steps of {cfg.strategy} on {', '.join(cfg.datasets)} "
-                  f"(preset {cfg.preset}, batch {cfg.batch_size} x {self.info.world_size} processes, lr {cfg.lr:g}, "
-                  f"{self.tokenizer.kind} tokenizer) -> {self.run_dir}", flush=True)
+            print(
+                f"{start}: {cfg.steps} steps of {cfg.strategy} on {', '.join(cfg.datasets)} "
+                f"(preset {cfg.preset}, batch {cfg.batch_size} x {self.info.world_size} processes, lr {cfg.lr:g}, "
+                f"{self.tokenizer.kind} tokenizer) -> {self.run_dir}",
+                flush=True,
+            )
         try:
             self.model.train()
             for step in range(self.start_step, cfg.steps):
@@ -353,8 +391,15 @@ class Trainer:
                 last = result.metrics
                 if writer is not None and (done % cfg.log_every == 0 or done == cfg.steps):
                     samples = cfg.batch_size * self.info.world_size
-                    writer.write({"step": done, "time": time.time(), **result.metrics,
-                                  "samples_per_s": samples / result.seconds, "step_s": result.seconds})
+                    writer.write(
+                        {
+                            "step": done,
+                            "time": time.time(),
+                            **result.metrics,
+                            "samples_per_s": samples / result.seconds,
+                            "step_s": result.seconds,
+                        }
+                    )
                     self._log_line(done, result)
                 if done % cfg.save_every == 0 or done == cfg.steps:
                     self.save(done)
@@ -368,8 +413,12 @@ class Trainer:
             bar.close()
             if writer is not None:
                 writer.close()
-        summary = {"steps": cfg.steps, "run_dir": str(self.run_dir), "final": last,
-                   "checkpoint": str(ckpt.latest_checkpoint(self.run_dir))}
+        summary = {
+            "steps": cfg.steps,
+            "run_dir": str(self.run_dir),
+            "final": last,
+            "checkpoint": str(ckpt.latest_checkpoint(self.run_dir)),
+        }
         if self.info.is_main:
             self._write_status("done", **summary)
         return summary
@@ -380,9 +429,11 @@ class Trainer:
         if step % every and step > 10 and step != self.config.steps:
             return
         m = result.metrics
-        print(f"step {step}/{self.config.steps} loss {m['loss']:.5f} flow {m['flow']:.5f} "
-              f"act_ce {m['act_ce']:.4f} mm_ce {m['mm_ce']:.4f} lr {m['lr']:.3g} grad_norm {m['grad_norm']:.3f}",
-              flush=True)
+        print(
+            f"step {step}/{self.config.steps} loss {m['loss']:.5f} flow {m['flow']:.5f} "
+            f"act_ce {m['act_ce']:.4f} mm_ce {m['mm_ce']:.4f} lr {m['lr']:.3g} grad_norm {m['grad_norm']:.3f}",
+            flush=True,
+        )
 
     def _write_status(self, state: str, **extra: Any) -> None:
         ckpt.write_json(self.run_dir / STATUS_FILE, {"state": state, "time": time.time(), **extra})
@@ -393,8 +444,9 @@ class Trainer:
         distributed.shutdown(self.info)
 
 
-def train(config: TrainConfig, resume: bool = False, given: dict[str, Any] | None = None,
-          progress: bool = True) -> dict[str, Any]:
+def train(
+    config: TrainConfig, resume: bool = False, given: dict[str, Any] | None = None, progress: bool = True
+) -> dict[str, Any]:
     """Train (or continue) one run; returns a JSON-able summary."""
     trainer = Trainer(config, resume=resume, given=given, progress=progress)
     try:

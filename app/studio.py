@@ -35,6 +35,7 @@ from app.live import (
 from app.recording import EpisodeMeta, RecordingController, RecordingStatus, SaveRecord
 from sim.action_space import ARMS, target_to_action
 
+FIRST_TASK = "block_sorting"
 # Drive-pad buttons repeat their hold callback at 10 Hz; three missed repeats stop the base.
 DRIVE_DEADMAN_S = 0.3
 
@@ -43,7 +44,7 @@ DRIVE_DEADMAN_S = 0.3
 class StudioConfig:
     data_dir: Path = Path("wall_data")
     robot: str = "aloha"
-    task: str = ""  # "" -> the first task that supports ``robot``
+    task: str = ""  # "" -> block_sorting where ``robot`` supports it, else its first task
     seed: int = 0
     fps: int = 30
     image_size: tuple[int, int] = (224, 224)  # recorded camera frames (height, width)
@@ -145,7 +146,9 @@ class Studio:
         tasks = tasks_for(robot)
         if not tasks:
             raise AppError(f"no task supports robot {robot!r}; robots: {robot_names()}")
-        return tasks[0]
+        # The report's first task and a light scene: a new user starts on it, not on whichever task's name
+        # sorts first (a granular pour is a poor first teleop scene and slows every tick).
+        return FIRST_TASK if FIRST_TASK in tasks else tasks[0]
 
     def _load(self, spec: EnvSpec) -> None:
         old = getattr(self, "env", None)

@@ -22,6 +22,9 @@ DEFAULTS = {
     # lerobot's per-episode parquet writes and dataset loads run ``datasets.map``: its "Map" bars would add
     # several lines per episode to `demos` and the studio log, which promise one line per episode.
     "HF_DATASETS_DISABLE_PROGRESS_BARS": "1",
+    # numpy's BLAS (the IK's least squares): scenes over ~64 DoF (flex ropes, granular pours) make OpenBLAS
+    # go multi-threaded, 4-5x slower per control tick on a 2-core machine. torch keeps its own threads.
+    "OPENBLAS_NUM_THREADS": "1",
 }
 # Render workers (one process per core) run single-threaded: more threads each would only fight each other.
 WORKER_DEFAULTS = {"OMP_NUM_THREADS": "1"}

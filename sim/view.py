@@ -132,9 +132,11 @@ class SimView:
         if n == 0:
             return False
         con = self.data.contact
-        close = con.dist[:n] < CONTACT_TOLERANCE
-        b1 = self.model.geom_bodyid[con.geom[:n, 0]]
-        b2 = self.model.geom_bodyid[con.geom[:n, 1]]
+        g1, g2 = con.geom[:n, 0], con.geom[:n, 1]
+        # A flex contact has geom id -1 on its flex side: indexing with it would read the last geom's body.
+        close = (con.dist[:n] < CONTACT_TOLERANCE) & (g1 >= 0) & (g2 >= 0)
+        b1 = self.model.geom_bodyid[np.maximum(g1, 0)]
+        b2 = self.model.geom_bodyid[np.maximum(g2, 0)]
         return bool(np.any(close & ((a[b1] & b[b2]) | (a[b2] & b[b1]))))
 
     def is_grasped(self, arm: str, body: str) -> bool:

@@ -76,6 +76,29 @@ def _wait(predicate, timeout: float, what: str) -> None:
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def _open_and_take_control(p, app):
+    """Launch Chromium, open the studio, take control; returns (browser, page, this browser's ClientView)."""
+    studio = app.studio
+    browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+    page = browser.new_page(viewport={"width": VIEWPORT[0], "height": VIEWPORT[1]})
+    page.goto(app.url)
+    page.wait_for_selector("canvas", timeout=60_000)
+    take = page.get_by_role("button", name="Take control")
+    take.wait_for(timeout=60_000)
+    _wait(lambda: any(v.mirror is not None for v in app.views.values()), 30, "the scene mirror")
+    take.click(timeout=60_000)
+    _wait(lambda: studio.lock.holder is not None, 30, "the operator lock")
+    (client_id,) = app.views
+    assert studio.lock.holder == client_id
+    return browser, page, app.views[client_id]
+
+
+def _extra_panel(view, name: str):
+    """The Train / Rollouts / Ask panel of class ``name`` once its tab has loaded (it imports the model code)."""
+    _wait(lambda: any(type(p).__name__ == name for p in view._extra_panels), 120, f"the {name} tab")
+    return next(p for p in view._extra_panels if type(p).__name__ == name)
+
+
 @pytest.fixture()
 def app(tmp_path):
     from rollout_fixtures import write_debug_run
@@ -100,21 +123,10 @@ def test_record_from_the_browser(app, tmp_path):
     studio = app.studio
     assert app.url.startswith("http://127.0.0.1:")
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page = browser.new_page(viewport={"width": VIEWPORT[0], "height": VIEWPORT[1]})
-        page.goto(app.url)
-        page.wait_for_selector("canvas", timeout=60_000)
-        take = page.get_by_role("button", name="Take control")
-        take.wait_for(timeout=60_000)
-        _wait(lambda: any(v.mirror is not None for v in app.views.values()), 30, "the scene mirror")
-        take.click(timeout=60_000)
-        _wait(lambda: studio.lock.holder is not None, 30, "the operator lock")
-        (client_id,) = app.views
-        assert studio.lock.holder == client_id
+        browser, page, view = _open_and_take_control(p, app)
 
         # viser #734: transform controls stop firing on_update after a first drag in some versions.
         # Drag the left gizmo several times; every drag after the first one that registered must register too.
-        view = app.views[client_id]
         _wait(lambda: view.teleop.gizmos["left"].visible, 30, "the operator's gizmos")
         time.sleep(2.0)
         before = studio.command.snapshot().arms["left"].pos.copy()
@@ -144,8 +156,7 @@ def test_record_from_the_browser(app, tmp_path):
         page.get_by_text("the scene was reset to seed").first.wait_for(timeout=30_000)  # #10: Start says so
 
         # Issue 14 #1: Ask during recording renders the scene without breaking the recording's Stop.
-        _wait(lambda: any(type(p).__name__ == "AskPanel" for p in view._extra_panels), 120, "the Ask tab")
-        ask = next(p for p in view._extra_panels if type(p).__name__ == "AskPanel")
+        ask = _extra_panel(view, "AskPanel")
         page.get_by_role("tab", name="Ask").click(timeout=30_000)
         page.get_by_role("button", name="Ask", exact=True).click(timeout=60_000)
         _wait(
@@ -200,3 +211,66 @@ def test_record_from_the_browser(app, tmp_path):
     assert ds.meta.total_episodes == 1
     assert ds.num_frames == saved[0].num_frames
     assert tuple(ds[0]["observation.images.head"].shape) == (3, 32, 48)
+
+
+def test_rollout_shows_loading_and_stops_within_a_tick(app, capfd):
+    """Issue 14 #5: while a rollout starts the page says what it waits for (loading the policy, warming
+    up); Stop detaches the policy at once (the chunk in flight is abandoned) and the robot holds."""
+    import re
+
+    from playwright.sync_api import sync_playwright
+
+    from sim.action_space import ARMS
+
+    studio = app.studio
+
+    def measured() -> dict[str, np.ndarray]:
+        with studio.loop.exclusive():
+            return {arm: np.array(studio.env.view.ee_pose_base(arm)[0]) for arm in ARMS}
+
+    with sync_playwright() as p:
+        browser, page, view = _open_and_take_control(p, app)
+        panel = _extra_panel(view, "RolloutsPanel")
+        page.get_by_role("tab", name="Rollouts").click(timeout=30_000)
+        page.get_by_role("button", name="Refresh checkpoints").click(timeout=30_000)
+        assert panel.checkpoint.value == "runs/debug", panel.checkpoint.options
+
+        page.get_by_role("button", name="Start rollout").click(timeout=60_000)
+        page.get_by_text(re.compile("loading the policy|starting a model process")).first.wait_for(timeout=30_000)
+        _wait(lambda: studio.driver is not None, 10, "the rollout driver")
+        driver = studio.driver
+        assert driver.status.state in ("loading", "running"), driver.status.message
+        # The debug policy drives the robot: wait for its first chunks (loading takes long on a busy machine).
+        _wait(lambda: driver.status.state != "loading", 120, "the policy to load")
+        assert driver.status.state == "running", driver.status.message
+        _wait(lambda: driver.snapshot().chunks >= 2, 120, "the policy's first action chunks")
+        page.get_by_text(re.compile(r"chunks [1-9]")).first.wait_for(timeout=30_000)  # the page counts them
+        assert "warming up" not in panel.status.content
+
+        version = studio.command.version
+        stop = page.get_by_role("button", name="Stop", exact=True)
+        stop.click(timeout=30_000)
+        t0 = time.monotonic()
+        _wait(lambda: studio.driver is None, 2.0, "Stop to detach the policy")
+        page.get_by_text("the robot holds where it is").wait_for(timeout=max(1, 2_000 - 1e3 * (time.monotonic() - t0)))
+        took = time.monotonic() - t0
+        assert took < 2.0, f"Stop took {took:.2f} s to show on the page"
+        assert panel.status.content.startswith("**stopped**"), panel.status.content
+        # The robot holds: the command is the measured pose at the stop (which the arms stay at), base still.
+        assert studio.command.version > version
+        held = studio.command.snapshot()
+        assert not np.any(held.base_vel)
+        at_stop = measured()
+        time.sleep(1.0)
+        later = measured()
+        for arm in ARMS:
+            assert np.linalg.norm(held.arms[arm].pos - at_stop[arm]) < 0.01, arm
+            assert np.linalg.norm(later[arm] - at_stop[arm]) < 0.01, arm
+        # The page keeps saying so (no late refresh of the old rollout overwrites it); Start is back.
+        page.get_by_role("button", name="Start rollout").wait_for(timeout=10_000)
+        assert panel.status.content.startswith("**stopped**"), panel.status.content
+        _wait(lambda: driver.status.state == "stopped" and not driver.worker.alive, 30, "the worker to close")
+        browser.close()
+    assert not studio.errors, studio.errors
+    out, err = capfd.readouterr()
+    assert "Traceback" not in out + err, out + err

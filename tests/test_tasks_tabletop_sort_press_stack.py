@@ -17,7 +17,7 @@ from sim import scene
 from sim.env import make_env
 from sim.errors import SimError
 from sim.rubric import RubricTracker
-from sim.tasks import block_sorting, color_block_sorting, fruit_sorting, objects, ring_stacking, switch_pressing
+from sim.tasks import block_sorting, color_block_sorting, fruit_sorting, objects, ring_stacking
 from sim.tasks.base import get_task
 from sim.tasks.placement import scatter
 from sim.tasks.primitives import ArmContext, Call, Setpoint, _ArmRunner, grasp_yaw, in_turns, top_down_rot
@@ -29,9 +29,9 @@ Z = scene.TABLE_HEIGHT
 def place_body(env, body: str, pos, yaw: float = 0.0) -> None:
     """Teleport a free prop (at rest) and recompute kinematics and contacts."""
     adr = env.model.joint(f"{body}/free").qposadr[0]
-    env.data.qpos[adr:adr + 3] = pos
-    env.data.qpos[adr + 3:adr + 7] = objects.yaw_quat(yaw)
-    env.data.qvel[env.model.joint(f"{body}/free").dofadr[0]:][:6] = 0.0
+    env.data.qpos[adr : adr + 3] = pos
+    env.data.qpos[adr + 3 : adr + 7] = objects.yaw_quat(yaw)
+    env.data.qvel[env.model.joint(f"{body}/free").dofadr[0] :][:6] = 0.0
     mujoco.mj_forward(env.model, env.data)
 
 
@@ -66,7 +66,7 @@ def test_layout_is_deterministic_per_seed_and_varies_across_seeds(name):
     task = get_task(name)
     assert task.sample_layout(3).params == task.sample_layout(3).params
     layouts = [task.sample_layout(s).params for s in range(6)]
-    assert all(a != b for i, a in enumerate(layouts) for b in layouts[i + 1:])
+    assert all(a != b for i, a in enumerate(layouts) for b in layouts[i + 1 :])
 
 
 @pytest.mark.parametrize("name", TASKS)
@@ -224,8 +224,13 @@ def test_top_down_rotation_and_grasp_yaw():
 
 def test_in_turns_runs_steps_in_order_across_arms():
     log: list[str] = []
-    scripts = in_turns([("left", [Call(lambda v: log.append("L1"))]), ("right", [Call(lambda v: log.append("R1"))]),
-                        {"left": [Call(lambda v: log.append("L2"))], "right": [Call(lambda v: log.append("R2"))]}])
+    scripts = in_turns(
+        [
+            ("left", [Call(lambda v: log.append("L1"))]),
+            ("right", [Call(lambda v: log.append("R1"))]),
+            {"left": [Call(lambda v: log.append("L2"))], "right": [Call(lambda v: log.append("R2"))]},
+        ]
+    )
 
     class _View:
         time = 0.0

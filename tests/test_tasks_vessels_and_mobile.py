@@ -45,10 +45,10 @@ def _env(task: str, seed: int = 0, robot: str | None = None):
 
 def _set_free(env, body: str, pos, rot=np.eye(3)) -> None:
     adr = env.model.joint(f"{body}/free").qposadr[0]
-    env.data.qpos[adr:adr + 3] = pos
-    env.data.qpos[adr + 3:adr + 7] = matrix_to_quat(rot)
+    env.data.qpos[adr : adr + 3] = pos
+    env.data.qpos[adr + 3 : adr + 7] = matrix_to_quat(rot)
     dadr = env.model.joint(f"{body}/free").dofadr[0]
-    env.data.qvel[dadr:dadr + 6] = 0.0
+    env.data.qvel[dadr : dadr + 6] = 0.0
     mujoco.mj_forward(env.model, env.data)
 
 
@@ -63,6 +63,7 @@ def _eval(env, scored=()) -> set[str]:
 
 # --- rubric tables and layouts -----------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("task", TASKS)
 def test_rubric_points_follow_the_report(task):
     t = get_task(task)
@@ -75,7 +76,7 @@ def test_layout_is_seeded_and_varies(task):
     t = get_task(task)
     assert t.sample_layout(3).params == t.sample_layout(3).params
     layouts = [t.sample_layout(s).params for s in range(6)]
-    assert all(a != b for i, a in enumerate(layouts) for b in layouts[i + 1:])
+    assert all(a != b for i, a in enumerate(layouts) for b in layouts[i + 1 :])
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -94,6 +95,7 @@ def test_nothing_scores_at_the_start():
 
 
 # --- hand-placed states ------------------------------------------------------------------------------
+
 
 def test_cup_rubric_on_placed_states():
     env = _env("cup_grasping")
@@ -222,6 +224,7 @@ def test_earphone_rubric_on_placed_states():
 
 # --- the mobile tasks need the mobile parts ----------------------------------------------------------
 
+
 def _shoulders(env) -> list[np.ndarray]:
     return [env.view.body_pos(f"vx300s_{arm}/upper_arm_link") for arm in ("left", "right")]
 
@@ -245,7 +248,9 @@ def test_buttons_need_the_lift(seed):
     """With the base at the expert's pressing pose but the lift down, a top-down press is out of reach."""
     env = _env("seq_button_press", seed)
     p = env.layout.params
-    near = np.array(p["console"][:2]) - btn_mod.CONSOLE_HALF[0] * np.array([np.cos(p["console_yaw"]), np.sin(p["console_yaw"])])
+    near = np.array(p["console"][:2]) - btn_mod.CONSOLE_HALF[0] * np.array(
+        [np.cos(p["console_yaw"]), np.sin(p["console_yaw"])]
+    )
     gx, gy, gyaw = btn_mod.standoff_pose(near, p["console_yaw"], btn_mod.STANDOFF)
     hx, hy, _ = env.robot.base_home
     for j, q in zip(env.robot.base_joints, (gx - hx, gy - hy, gyaw)):
@@ -278,11 +283,17 @@ def test_mobile_stages_reject_bad_targets():
 # --- experts -----------------------------------------------------------------------------------------
 
 EXPERT_RUNS = [
-    ("cup_grasping", "aloha", 0), ("cup_grasping", "aloha", 1), ("cup_grasping", "mobile_aloha", 2),
-    ("pot_lid_covering", "aloha", 0), ("pot_lid_covering", "mobile_aloha", 1),
-    ("spoon_in_bowl", "aloha", 0), ("spoon_in_bowl", "mobile_aloha", 1),
-    ("seq_button_press", "mobile_aloha", 0), ("seq_button_press", "mobile_aloha", 1),
-    ("earphone_sorting", "mobile_aloha", 0), ("earphone_sorting", "mobile_aloha", 1),
+    ("cup_grasping", "aloha", 0),
+    ("cup_grasping", "aloha", 1),
+    ("cup_grasping", "mobile_aloha", 2),
+    ("pot_lid_covering", "aloha", 0),
+    ("pot_lid_covering", "mobile_aloha", 1),
+    ("spoon_in_bowl", "aloha", 0),
+    ("spoon_in_bowl", "mobile_aloha", 1),
+    ("seq_button_press", "mobile_aloha", 0),
+    ("seq_button_press", "mobile_aloha", 1),
+    ("earphone_sorting", "mobile_aloha", 0),
+    ("earphone_sorting", "mobile_aloha", 1),
 ]
 
 

@@ -10,6 +10,7 @@ with ``self.driver = None`` in ``Studio.__init__``; this panel sets and clears `
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
@@ -89,6 +90,9 @@ class RolloutsPanel:
         self._owner = False
         self._serial = 0
         self._lines: list = []
+        # Stop (a GUI thread) and refresh (the scene thread) both write the status line: without this a
+        # refresh that read the driver just before Stop could overwrite "stopped" with the old rollout's.
+        self._status_lock = threading.Lock()
         self.refresh_list.on_click(ctx.guard(self._refresh_choices))
         self.task.on_update(ctx.user_guard(self._task_changed))
         self.start.on_click(ctx.guard(self._start))
@@ -154,15 +158,14 @@ class RolloutsPanel:
         """Stop within one control tick: the driver is detached first (the next tick already uses the held
         teleop command, so the chunk in flight is abandoned and the robot holds where it is); closing the
         policy worker process, which takes seconds, happens on a thread afterwards."""
-        import threading
-
         self._owner = False
         studio = self.ctx.studio
         driver = getattr(studio, "driver", None)
         if driver is not None:
             studio.driver = None  # the control thread reads it once per tick
             studio.hold_still()  # waits out the current tick, then holds the measured poses
-            self.status.content = "**stopped** — the robot holds where it is."
+            with self._status_lock:
+                self.status.content = "**stopped** — the robot holds where it is."
             threading.Thread(target=driver.stop, name="wall-rollout-stop", daemon=True).start()
         if studio.recording.active is not None:
             studio.stop_recording(self.ctx.client_id)
@@ -214,7 +217,10 @@ class RolloutsPanel:
             lines.append(f"<span style='color:#e03131'>**holding still:** {s.held_by['message']}</span>")
         elif s.faults:
             lines.append(f"last rejected chunk: {s.faults[-1]['message']}")
-        self.status.content = "  \n".join(lines)
+        with self._status_lock:
+            if self.ctx.studio.driver is not driver:
+                return  # stopped meanwhile: the page already says so
+            self.status.content = "  \n".join(lines)
         self.progress.value = float(s.progress)
         if s.chunk_paths is not None and s.chunk_serial != self._serial:
             self._serial = s.chunk_serial

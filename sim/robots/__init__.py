@@ -6,9 +6,9 @@ from typing import Callable
 
 import mujoco
 
+from sim.errors import SimError
 from sim.robots import aloha, mobile_aloha
 from sim.robots.robot_info import ArmInfo, RobotInfo
-from sim.errors import SimError
 
 _BUILDERS: dict[str, Callable[[], tuple[mujoco.MjSpec, RobotInfo]]] = {
     "aloha": aloha.build,

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import numpy as np
 import mujoco
+import numpy as np
 
 from sim import scene
 from sim.robots import vx300s

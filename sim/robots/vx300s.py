@@ -13,8 +13,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from sim.robots.robot_info import ArmInfo
 from sim.errors import SimError
+from sim.robots.robot_info import ArmInfo
 
 JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
 FINGERS = ("left_finger", "right_finger")
@@ -28,8 +28,14 @@ FINGER_FORCE = 12.0  # [N] per finger: enough to hold ~1 kg with friction 1.5
 # Between the finger pads, in the gripper link's frame (the fingers span x 0.045..0.159 there).
 EE_OFFSET = (0.14, 0.0, 0.0)  # the fingertips reach 2 cm beyond it
 # Links that can hit the other arm or the table; the base and shoulder never leave their mount.
-COLLISION_LINKS = ("upper_forearm_link", "lower_forearm_link", "wrist_link", "gripper_link",
-                   "left_finger_link", "right_finger_link")
+COLLISION_LINKS = (
+    "upper_forearm_link",
+    "lower_forearm_link",
+    "wrist_link",
+    "gripper_link",
+    "left_finger_link",
+    "right_finger_link",
+)
 
 
 def assets_dir() -> Path:
@@ -58,7 +64,7 @@ def _load_arm_spec(side: str) -> mujoco.MjSpec:
     for kind in ("bodies", "geoms", "joints", "sites"):
         for el in getattr(spec, kind):
             if el.name.startswith(prefix):
-                el.name = el.name[len(prefix):]
+                el.name = el.name[len(prefix) :]
     return spec
 
 

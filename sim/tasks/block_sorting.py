@@ -75,13 +75,15 @@ class BlockSorting(Task):
         scene.add_table(spec)
         z = scene.TABLE_HEIGHT
         for c, (x, y) in layout.params["trays"].items():
-            objects.add_tray(spec.worldbody, f"tray_{c}", [x, y, z], TRAY_INNER, c, wall_height=TRAY_WALL_HEIGHT,
-                             floor=TRAY_FLOOR)
+            objects.add_tray(
+                spec.worldbody, f"tray_{c}", [x, y, z], TRAY_INNER, c, wall_height=TRAY_WALL_HEIGHT, floor=TRAY_FLOOR
+            )
         for i, (c, (x, y), yaw) in enumerate(
             zip(layout.params["block_colors"], layout.params["blocks"], layout.params["block_yaw"])
         ):
-            objects.add_box(spec.worldbody, f"block_{i}", [x, y, z + BLOCK_HALF], [BLOCK_HALF] * 3, c, yaw=yaw,
-                            mass=0.03)
+            objects.add_box(
+                spec.worldbody, f"block_{i}", [x, y, z + BLOCK_HALF], [BLOCK_HALF] * 3, c, yaw=yaw, mass=0.03
+            )
 
     def instruction(self, layout: Layout) -> Instruction:
         colors = layout.params["block_colors"]

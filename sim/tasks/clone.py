@@ -17,8 +17,23 @@ from typing import Any
 
 import numpy as np
 
-_ATOMS = (type(None), bool, int, float, complex, str, bytes, type, types.ModuleType, types.BuiltinFunctionType,
-          types.CodeType, range, type(Ellipsis), np.generic, np.dtype)
+_ATOMS = (
+    type(None),
+    bool,
+    int,
+    float,
+    complex,
+    str,
+    bytes,
+    type,
+    types.ModuleType,
+    types.BuiltinFunctionType,
+    types.CodeType,
+    range,
+    type(Ellipsis),
+    np.generic,
+    np.dtype,
+)
 
 
 def _is_sim_object(x: Any) -> bool:

@@ -77,8 +77,15 @@ class ColorBlockSorting(Task):
             px, py = layout.params["patches"][c]
             objects.add_patch(spec.worldbody, f"patch_{c}", [px, py, z], [PATCH_HALF, PATCH_HALF], c)
             bx, by = layout.params["blocks"][c]
-            objects.add_box(spec.worldbody, f"block_{c}", [bx, by, z + BLOCK_HALF], [BLOCK_HALF] * 3, c,
-                            yaw=layout.params["block_yaw"][c], mass=0.03)
+            objects.add_box(
+                spec.worldbody,
+                f"block_{c}",
+                [bx, by, z + BLOCK_HALF],
+                [BLOCK_HALF] * 3,
+                c,
+                yaw=layout.params["block_yaw"][c],
+                mass=0.03,
+            )
 
     def instruction(self, layout: Layout) -> Instruction:
         return Instruction(
@@ -96,8 +103,13 @@ class ColorBlockSorting(Task):
         done = {
             f"place_{c}"
             for c in COLORS
-            if predicates.placed_in(view, f"block_{c}", [*layout.params["patches"][c], z],
-                                    [PATCH_HALF + 0.005] * 2, max_height=2 * BLOCK_HALF + 0.01)
+            if predicates.placed_in(
+                view,
+                f"block_{c}",
+                [*layout.params["patches"][c], z],
+                [PATCH_HALF + 0.005] * 2,
+                max_height=2 * BLOCK_HALF + 0.01,
+            )
         }
         if {f"place_{c}" for c in COLORS} <= (scored | done) and predicates.retracted(
             view, predicates.home_ee_base(view), [f"block_{c}" for c in COLORS]

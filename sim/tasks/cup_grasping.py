@@ -24,12 +24,12 @@ from sim.tasks.carry import body_origin, carry_target, ee_backward, ee_offset
 from sim.tasks.primitives import (
     CLOSED,
     OPEN,
+    ArmFrame,
     Grip,
     Home,
     Move,
     PickPlaceParams,
     PlannedExpert,
-    ArmFrame,
     Segment,
     arm_frames,
     base_point,
@@ -120,8 +120,9 @@ class CupGrasping(Task):
         rot = axis_angle_to_matrix([0, 0, 1], yaw) @ axis_angle_to_matrix([0, 1, 0], np.pi / 2)
         cx, cy = layout.params["cup"]
         floor_centre = np.array([cx, cy, z + CUP.radius]) - axis * CUP.height / 2
-        add_vessel(spec.worldbody, "cup", floor_centre, CUP, "blue", quat=matrix_to_quat(rot), mass=0.04,
-                   inner_rgba="white")
+        add_vessel(
+            spec.worldbody, "cup", floor_centre, CUP, "blue", quat=matrix_to_quat(rot), mass=0.04, inner_rgba="white"
+        )
 
     def instruction(self, layout: Layout) -> Instruction:
         return Instruction(
@@ -185,6 +186,7 @@ class CupGrasping(Task):
 
 
 # --- expert pieces -----------------------------------------------------------------------------------
+
 
 @dataclass
 class PushTo(Segment):
@@ -307,8 +309,7 @@ def upright_and_place_segments(view: "SimView", arm: str) -> list[Segment]:
     return [
         # Turn the wrist well above the cup first: a large reorientation near the table can swing the
         # fingers into the cup before the IK catches up.
-        Move(lambda v: cup_grasp_point(v) + [0.0, 0.0, 0.18], grasp_rot, gripper=OPEN, speed=0.3,
-             angular_speed=1.2),
+        Move(lambda v: cup_grasp_point(v) + [0.0, 0.0, 0.18], grasp_rot, gripper=OPEN, speed=0.3, angular_speed=1.2),
         *pick(cup_grasp_point, grasp_rot, GRASP),
         Move(raised, None, speed=0.2),
         Move(raised, rot_up, speed=0.15, angular_speed=1.0, timeout=2.0),

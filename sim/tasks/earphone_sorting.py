@@ -61,9 +61,13 @@ def add_earphones(parent, name: str, pos, yaw: float) -> None:
     """A white charging case with the two earbuds' stems showing on top (visual only)."""
     body = objects.add_box(parent, name, pos, CASE_HALF, "white", yaw=yaw, mass=0.04)
     for k, dy in enumerate((-0.009, 0.009)):
-        bud = body.add_geom(name=f"{name}/bud{k}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                            size=[0.004, 0.006, 0], pos=[0.012, dy, CASE_HALF[2] + 0.003],
-                            rgba=[0.98, 0.98, 0.98, 1.0])
+        bud = body.add_geom(
+            name=f"{name}/bud{k}",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[0.004, 0.006, 0],
+            pos=[0.012, dy, CASE_HALF[2] + 0.003],
+            rgba=[0.98, 0.98, 0.98, 1.0],
+        )
         bud.contype = 0
         bud.conaffinity = 0
         bud.mass = 0.0
@@ -105,8 +109,12 @@ class EarphoneSorting(Task):
         near_y = side[1] - SIDE_TABLE_SIZE[1] / 2
         ear = [side[0] + float(rng.uniform(-0.1, 0.1)), near_y + float(rng.uniform(0.08, 0.13))]
         clutter = scatter(
-            rng, len(DISTRACTORS), [side[0] - 0.25, near_y + 0.06], [side[0] + 0.25, near_y + 0.3],
-            min_dist=0.11, avoid=[ear],
+            rng,
+            len(DISTRACTORS),
+            [side[0] - 0.25, near_y + 0.06],
+            [side[0] + 0.25, near_y + 0.3],
+            min_dist=0.11,
+            avoid=[ear],
         )
         front = [float(rng.uniform(1.15, 1.25)), float(rng.uniform(-0.15, 0.15))]
         basket = [front[0] - FRONT_TABLE_SIZE[0] / 2 + 0.13, front[1] + float(rng.uniform(-0.2, 0.2))]
@@ -197,26 +205,43 @@ class EarphoneSorting(Task):
                     return top_down_rot(grasp_yaw(body_yaw_base(vv, "earphones") + np.pi / 2, ref, np.pi))
 
                 state["arm"] = arm
-                return Arms({arm: [
-                    Move(lambda vv: vv.to_base(ear_world(vv)) + [0.0, 0.0, 0.18], rot, gripper=OPEN, speed=0.3,
-                         angular_speed=1.2),
-                    *pick(lambda vv: vv.to_base(ear_world(vv)), rot, GRASP),
-                    Move(lambda vv: vv.to_base(ear_world(vv)) + [0.0, 0.0, 0.15], None, speed=0.2),
-                ]})
+                return Arms(
+                    {
+                        arm: [
+                            Move(
+                                lambda vv: vv.to_base(ear_world(vv)) + [0.0, 0.0, 0.18],
+                                rot,
+                                gripper=OPEN,
+                                speed=0.3,
+                                angular_speed=1.2,
+                            ),
+                            *pick(lambda vv: vv.to_base(ear_world(vv)), rot, GRASP),
+                            Move(lambda vv: vv.to_base(ear_world(vv)) + [0.0, 0.0, 0.15], None, speed=0.2),
+                        ]
+                    }
+                )
 
             def place_stage(v: "SimView") -> Arms:
                 arm = state["arm"]
 
                 def over(dz: float):
-                    return carry_target(arm, body_origin("earphones"), lambda vv: np.array([bx, by, scene.TABLE_HEIGHT]),
-                                        offset=(0.0, 0.0, dz))
+                    return carry_target(
+                        arm,
+                        body_origin("earphones"),
+                        lambda vv: np.array([bx, by, scene.TABLE_HEIGHT]),
+                        offset=(0.0, 0.0, dz),
+                    )
 
-                return Arms({arm: [
-                    Move(over(BASKET_WALL + 0.08), None, speed=0.25),
-                    Move(over(CASE_HALF[2] + 0.03), None, speed=0.12),
-                    Grip(OPEN, 0.5),
-                    Move(ee_offset(arm, (0.0, 0.0, 0.1)), None, speed=0.2),
-                ]})
+                return Arms(
+                    {
+                        arm: [
+                            Move(over(BASKET_WALL + 0.08), None, speed=0.25),
+                            Move(over(CASE_HALF[2] + 0.03), None, speed=0.12),
+                            Grip(OPEN, 0.5),
+                            Move(ee_offset(arm, (0.0, 0.0, 0.1)), None, speed=0.2),
+                        ]
+                    }
+                )
 
             state: dict[str, str] = {}
             return [

@@ -78,8 +78,9 @@ class FruitSorting(Task):
         scene.add_table(spec)
         z = scene.TABLE_HEIGHT
         for c, (x, y) in layout.params["trays"].items():
-            objects.add_tray(spec.worldbody, f"tray_{c}", [x, y, z], TRAY_INNER, c, wall_height=TRAY_WALL_HEIGHT,
-                             floor=TRAY_FLOOR)
+            objects.add_tray(
+                spec.worldbody, f"tray_{c}", [x, y, z], TRAY_INNER, c, wall_height=TRAY_WALL_HEIGHT, floor=TRAY_FLOOR
+            )
         for kind, (x, y) in layout.params["fruits"].items():
             rest = objects.FRUITS[kind].rest_height
             objects.add_fruit(spec.worldbody, kind, kind, [x, y, z + rest], yaw=layout.params["fruit_yaw"][kind])

@@ -47,6 +47,7 @@ def standoff_pose(target_xy: Sequence[float], facing: float, distance: float) ->
 
 # --- head geometry -----------------------------------------------------------------------------------
 
+
 def camera_ray(view: "SimView", camera: str, point_world: Sequence[float]) -> np.ndarray:
     """(3,) the point in the camera frame (MuJoCo cameras look along -z, y up)."""
     cam = view.data.cam(camera)
@@ -93,6 +94,7 @@ def head_angles_to(view: "SimView", point_world: Sequence[float], camera: str = 
 
 
 # --- stages ------------------------------------------------------------------------------------------
+
 
 @dataclass
 class BodyState:
@@ -305,7 +307,9 @@ class WholeBodyExpert(Expert):
         arms = {}
         for arm in ARMS:
             pos, rot = view.ee_pose_base(arm)
-            arms[arm] = Setpoint(np.array(pos, dtype=float), np.array(rot, dtype=float), float(view.gripper_opening(arm)))
+            arms[arm] = Setpoint(
+                np.array(pos, dtype=float), np.array(rot, dtype=float), float(view.gripper_opening(arm))
+            )
         self._state = BodyState(
             arms=arms,
             home={a: sp.copy() for a, sp in arms.items()},

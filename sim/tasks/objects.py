@@ -172,7 +172,12 @@ def add_cylinder(
     """An upright cylinder (can, cup body, puck); ``pos`` is its centre."""
     body = _body(parent, name, pos, yaw, free, mass)
     _geom(
-        body, f"{name}/cyl", mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, half_height], color(rgba), contact,
+        body,
+        f"{name}/cyl",
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        [radius, half_height],
+        color(rgba),
+        contact,
         mass=mass if free else None,
     )
     if free:
@@ -192,8 +197,15 @@ def add_sphere(
     contact: Contact = GRIPPABLE,
 ) -> mujoco.MjsBody:
     body = _body(parent, name, pos, 0.0, free, mass)
-    _geom(body, f"{name}/sphere", mujoco.mjtGeom.mjGEOM_SPHERE, [radius], color(rgba), contact,
-          mass=mass if free else None)
+    _geom(
+        body,
+        f"{name}/sphere",
+        mujoco.mjtGeom.mjGEOM_SPHERE,
+        [radius],
+        color(rgba),
+        contact,
+        mass=mass if free else None,
+    )
     if free:
         _inertial(body, mass, [0.8 * radius] * 3)  # a box of equal inertia is ~0.8 r wide
     return body
@@ -216,8 +228,14 @@ def add_capsule(
     body = _body(parent, name, pos, yaw, free, mass)
     along_x = [float(np.cos(np.pi / 4)), 0.0, float(np.sin(np.pi / 4)), 0.0]  # capsule axis z -> x
     _geom(
-        body, f"{name}/capsule", mujoco.mjtGeom.mjGEOM_CAPSULE, [radius, half_length], color(rgba), contact,
-        quat=along_x, mass=mass if free else None,
+        body,
+        f"{name}/capsule",
+        mujoco.mjtGeom.mjGEOM_CAPSULE,
+        [radius, half_length],
+        color(rgba),
+        contact,
+        quat=along_x,
+        mass=mass if free else None,
     )
     if free:
         _inertial(body, mass, [half_length + radius, radius, radius])
@@ -248,8 +266,16 @@ def add_tray(
     ix, iy = float(inner_half[0]), float(inner_half[1])
     rgba = color(rgba)
     part_mass = None if mass is None else mass / 5
-    _geom(body, f"{name}/floor", mujoco.mjtGeom.mjGEOM_BOX, [ix + wall, iy + wall, floor / 2], rgba, FIXTURE,
-          pos=[0, 0, floor / 2], mass=part_mass)
+    _geom(
+        body,
+        f"{name}/floor",
+        mujoco.mjtGeom.mjGEOM_BOX,
+        [ix + wall, iy + wall, floor / 2],
+        rgba,
+        FIXTURE,
+        pos=[0, 0, floor / 2],
+        mass=part_mass,
+    )
     hz = wall_height / 2
     z = floor + hz
     walls = {
@@ -299,10 +325,24 @@ def add_pole(
 ) -> mujoco.MjsBody:
     """A vertical pole on a round base, welded in place. ``pos`` is the centre of the base's underside."""
     body = _body(parent, name, pos, 0.0, False, None)
-    _geom(body, f"{name}/base", mujoco.mjtGeom.mjGEOM_CYLINDER, [base_radius, base_height / 2], color(base_rgba),
-          FIXTURE, pos=[0, 0, base_height / 2])
-    _geom(body, f"{name}/rod", mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, height / 2], color(rgba), FIXTURE,
-          pos=[0, 0, base_height + height / 2])
+    _geom(
+        body,
+        f"{name}/base",
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        [base_radius, base_height / 2],
+        color(base_rgba),
+        FIXTURE,
+        pos=[0, 0, base_height / 2],
+    )
+    _geom(
+        body,
+        f"{name}/rod",
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        [radius, height / 2],
+        color(rgba),
+        FIXTURE,
+        pos=[0, 0, base_height + height / 2],
+    )
     return body
 
 
@@ -346,12 +386,30 @@ def add_ring(
             qy = np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])
             quat = np.zeros(4)
             mujoco.mju_mulQuat(quat, qz, qy)
-            _geom(body, f"{name}/seg{k}", mujoco.mjtGeom.mjGEOM_CAPSULE, [minor_radius, half_chord], rgba, contact,
-                  pos=centre, quat=quat, mass=mass / segments)
+            _geom(
+                body,
+                f"{name}/seg{k}",
+                mujoco.mjtGeom.mjGEOM_CAPSULE,
+                [minor_radius, half_chord],
+                rgba,
+                contact,
+                pos=centre,
+                quat=quat,
+                mass=mass / segments,
+            )
         else:
             half_len = half_chord + minor_radius * np.tan(np.pi / segments)
-            _geom(body, f"{name}/seg{k}", mujoco.mjtGeom.mjGEOM_BOX, [half_len, minor_radius, height / 2], rgba,
-                  contact, pos=centre, quat=qz, mass=mass / segments)
+            _geom(
+                body,
+                f"{name}/seg{k}",
+                mujoco.mjtGeom.mjGEOM_BOX,
+                [half_len, minor_radius, height / 2],
+                rgba,
+                contact,
+                pos=centre,
+                quat=qz,
+                mass=mass / segments,
+            )
     # Thin hoop: I_z = m R^2, I_x = I_y = m R^2 / 2.
     body.explicitinertial = True
     body.mass = float(mass)
@@ -390,8 +448,15 @@ def add_button(
     joint.springref = 0.0
     joint.damping = [2.0, 0.0, 0.0]
     joint.armature = 0.001
-    _geom(cap, f"{name}/cap", mujoco.mjtGeom.mjGEOM_CYLINDER, [cap_radius, cap_height / 2], color(rgba), FIXTURE,
-          mass=0.01)
+    _geom(
+        cap,
+        f"{name}/cap",
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        [cap_radius, cap_height / 2],
+        color(rgba),
+        FIXTURE,
+        mass=0.01,
+    )
     _inertial(cap, 0.01, [cap_radius, cap_radius, cap_height / 2])
     return housing
 
@@ -455,8 +520,16 @@ def add_rocker_switch(
     joint.springref = spec_angle(paddle, 0.5 * throw)
     joint.damping = [0.01, 0.0, 0.0]
     joint.armature = 0.0005
-    _geom(paddle, f"{name}/paddle", mujoco.mjtGeom.mjGEOM_BOX, [qx, qy, qz], color(rgba), FIXTURE,
-          pos=[-qx, 0, 0], mass=0.01)
+    _geom(
+        paddle,
+        f"{name}/paddle",
+        mujoco.mjtGeom.mjGEOM_BOX,
+        [qx, qy, qz],
+        color(rgba),
+        FIXTURE,
+        pos=[-qx, 0, 0],
+        mass=0.01,
+    )
     _inertial(paddle, 0.01, [qx, qy, qz], ipos=[-qx, 0, 0])
     return plate
 
@@ -502,10 +575,25 @@ def add_fruit(
     if shape.segments == 0:
         _geom(body, f"{name}/flesh", mujoco.mjtGeom.mjGEOM_SPHERE, [r], rgba, contact, mass=shape.mass * 0.95)
         # A flat foot flush with the sphere's bottom: a round fruit sits still instead of rolling.
-        _geom(body, f"{name}/foot", mujoco.mjtGeom.mjGEOM_CYLINDER, [0.55 * r, 0.002], rgba, contact,
-              pos=[0, 0, -r + 0.002], mass=shape.mass * 0.05)
-        _geom(body, f"{name}/stem", mujoco.mjtGeom.mjGEOM_CAPSULE, [0.002, 0.004], color("brown"), None,
-              pos=[0, 0, r + 0.003])
+        _geom(
+            body,
+            f"{name}/foot",
+            mujoco.mjtGeom.mjGEOM_CYLINDER,
+            [0.55 * r, 0.002],
+            rgba,
+            contact,
+            pos=[0, 0, -r + 0.002],
+            mass=shape.mass * 0.05,
+        )
+        _geom(
+            body,
+            f"{name}/stem",
+            mujoco.mjtGeom.mjGEOM_CAPSULE,
+            [0.002, 0.004],
+            color("brown"),
+            None,
+            pos=[0, 0, r + 0.003],
+        )
         _inertial(body, shape.mass, [0.8 * r] * 3)
         return body
     # Elongated: capsules along an arc in the body's y-z plane, the middle one lowest.
@@ -521,7 +609,16 @@ def add_fruit(
         q_tilt = np.array([np.cos(tilt / 2), np.sin(tilt / 2), 0.0, 0.0])
         quat = np.zeros(4)
         mujoco.mju_mulQuat(quat, q_tilt, q_zy)
-        _geom(body, f"{name}/seg{k}", mujoco.mjtGeom.mjGEOM_CAPSULE, [r, half], rgba, contact, pos=centre, quat=quat,
-              mass=shape.mass / n)
+        _geom(
+            body,
+            f"{name}/seg{k}",
+            mujoco.mjtGeom.mjGEOM_CAPSULE,
+            [r, half],
+            rgba,
+            contact,
+            pos=centre,
+            quat=quat,
+            mass=shape.mass / n,
+        )
     _inertial(body, shape.mass, [r, shape.length / 2 + r, r + shape.bend / 2])
     return body

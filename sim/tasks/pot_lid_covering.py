@@ -18,7 +18,18 @@ from sim.tasks import predicates
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
 from sim.tasks.carry import body_origin, carry_target, ee_offset
 from sim.tasks.objects import add_box
-from sim.tasks.primitives import OPEN, Grip, Move, PickPlaceParams, PlannedExpert, arm_frames, best_arm, home_both, pick, top_down_rot
+from sim.tasks.primitives import (
+    OPEN,
+    Grip,
+    Move,
+    PickPlaceParams,
+    PlannedExpert,
+    arm_frames,
+    best_arm,
+    home_both,
+    pick,
+    top_down_rot,
+)
 from sim.tasks.vessels import VesselShape, add_lid, add_vessel
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -86,15 +97,38 @@ class PotLidCovering(Task):
         z = scene.TABLE_HEIGHT
         px, py = layout.params["pot"]
         yaw = layout.params["pot_yaw"]
-        pot = add_vessel(spec.worldbody, "pot", [px, py, z], POT, "grey", mass=1.2,
-                         quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)], inner_rgba=(0.3, 0.3, 0.32, 1.0))
+        pot = add_vessel(
+            spec.worldbody,
+            "pot",
+            [px, py, z],
+            POT,
+            "grey",
+            mass=1.2,
+            quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)],
+            inner_rgba=(0.3, 0.3, 0.32, 1.0),
+        )
         # Two side handles, part of the pot's body (a fixed child frame), for looks and a realistic outline.
         for sign in (1, -1):
-            add_box(pot, f"pot/handle{'ab'[sign < 0]}", [sign * (POT.radius + 0.015), 0, POT.height - 0.015],
-                    [0.018, 0.03, 0.006], "black", free=False)
+            add_box(
+                pot,
+                f"pot/handle{'ab'[sign < 0]}",
+                [sign * (POT.radius + 0.015), 0, POT.height - 0.015],
+                [0.018, 0.03, 0.006],
+                "black",
+                free=False,
+            )
         lx, ly = layout.params["lid"]
-        add_lid(spec.worldbody, "lid", [lx, ly, z + LID_LIP], LID_RADIUS, POT.inner_radius - 0.004, "grey",
-                thickness=LID_THICKNESS, knob_height=KNOB_HEIGHT, lip_depth=LID_LIP)
+        add_lid(
+            spec.worldbody,
+            "lid",
+            [lx, ly, z + LID_LIP],
+            LID_RADIUS,
+            POT.inner_radius - 0.004,
+            "grey",
+            thickness=LID_THICKNESS,
+            knob_height=KNOB_HEIGHT,
+            lip_depth=LID_LIP,
+        )
 
     def instruction(self, layout: Layout) -> Instruction:
         return Instruction(

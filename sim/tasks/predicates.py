@@ -37,7 +37,11 @@ def lifted(view: "SimView", body: str, rest_z: float, height: float = 0.03) -> b
 
 
 def placed_in(
-    view: "SimView", body: str, center: Sequence[float], half: Sequence[float], yaw: float = 0.0,
+    view: "SimView",
+    body: str,
+    center: Sequence[float],
+    half: Sequence[float],
+    yaw: float = 0.0,
     max_height: float = 0.05,
 ) -> bool:
     """``body`` lies released inside a rectangular area whose surface is at ``center[2]``.

@@ -47,6 +47,7 @@ CLOSED = 0.0
 
 # --- orientations ------------------------------------------------------------------------------------
 
+
 def top_down_rot(yaw: float) -> np.ndarray:
     """(3, 3) EE orientation (base frame) pointing the gripper straight down, fingers closing along ``yaw``.
 
@@ -95,6 +96,7 @@ def _slerp(r0: np.ndarray, r1: np.ndarray, s: float) -> np.ndarray:
 
 
 # --- segments ----------------------------------------------------------------------------------------
+
 
 @dataclass
 class Setpoint:
@@ -232,8 +234,9 @@ class Home(Segment):
 
     def start(self, ctx: ArmContext) -> None:
         opening = ctx.home.gripper if self.gripper is None else self.gripper
-        self._move = Move(ctx.home.pos.copy(), ctx.home.rot.copy(), opening, self.speed, tol=self.tol,
-                          timeout=self.timeout)
+        self._move = Move(
+            ctx.home.pos.copy(), ctx.home.rot.copy(), opening, self.speed, tol=self.tol, timeout=self.timeout
+        )
         self._move.start(ctx)
 
     def tick(self, ctx: ArmContext) -> bool:
@@ -264,6 +267,7 @@ class Ready(Segment):
 
 
 # --- scripts -----------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class PickPlaceParams:
@@ -320,6 +324,7 @@ def place(place_pos: PosSpec, rot: RotSpec, p: PickPlaceParams = PickPlaceParams
 
 
 # --- the expert --------------------------------------------------------------------------------------
+
 
 @dataclass
 class _ArmRunner:
@@ -515,7 +520,10 @@ def best_arm(frames: dict[str, ArmFrame], points_base: Sequence[Sequence[float]]
 
 
 def pick_place_body(
-    frame: ArmFrame, body: str, place_base: Sequence[float], p: PickPlaceParams = PickPlaceParams(),
+    frame: ArmFrame,
+    body: str,
+    place_base: Sequence[float],
+    p: PickPlaceParams = PickPlaceParams(),
     symmetry: float = np.pi / 2,
 ) -> list[Segment]:
     """Top-down pick of ``body`` and place at ``place_base`` (base frame; where the body's origin should end).
@@ -542,8 +550,12 @@ def pick_place_body(
 
 
 def transfer_plan(
-    frames: dict[str, ArmFrame], body: str, pick_base: Sequence[float], place_base: Sequence[float],
-    relay_base: Sequence[float], p: PickPlaceParams = PickPlaceParams(),
+    frames: dict[str, ArmFrame],
+    body: str,
+    pick_base: Sequence[float],
+    place_base: Sequence[float],
+    relay_base: Sequence[float],
+    p: PickPlaceParams = PickPlaceParams(),
     symmetry: float = np.pi / 2,
 ) -> Plan:
     """Steps moving ``body`` from ``pick_base`` to ``place_base``: one arm if one reaches both, else a relay.

@@ -83,8 +83,14 @@ class RingStacking(Task):
         pole = np.array([rng.uniform(ws.x[0] + 0.08, ws.x[1] - 0.05), rng.uniform(-0.06, 0.06)])
         # The ring lies on one side (either), clear of the pole's base.
         ys = (0.1, 0.2) if rng.random() < 0.5 else (-0.2, -0.1)
-        ring = scatter(rng, 1, [ws.x[0] + 0.03, ys[0]], [ws.x[1] - 0.03, ys[1]],
-                       min_dist=RING_RADIUS + POLE_BASE_RADIUS + 0.03, avoid=[pole])[0]
+        ring = scatter(
+            rng,
+            1,
+            [ws.x[0] + 0.03, ys[0]],
+            [ws.x[1] - 0.03, ys[1]],
+            min_dist=RING_RADIUS + POLE_BASE_RADIUS + 0.03,
+            avoid=[pole],
+        )[0]
         return Layout(
             seed,
             {
@@ -99,19 +105,40 @@ class RingStacking(Task):
         scene.add_table(spec)
         z = scene.TABLE_HEIGHT
         px, py = layout.params["pole"]
-        objects.add_pole(spec.worldbody, "pole", [px, py, z], POLE_RADIUS, POLE_HEIGHT, "grey",
-                         base_radius=POLE_BASE_RADIUS, base_height=POLE_BASE_HEIGHT)
+        objects.add_pole(
+            spec.worldbody,
+            "pole",
+            [px, py, z],
+            POLE_RADIUS,
+            POLE_HEIGHT,
+            "grey",
+            base_radius=POLE_BASE_RADIUS,
+            base_height=POLE_BASE_HEIGHT,
+        )
         rx, ry = layout.params["ring"]
-        objects.add_ring(spec.worldbody, "ring", [rx, ry, z + RING_HALF_HEIGHT], RING_RADIUS, RING_WALL,
-                         layout.params["color"], segments=RING_SIDES, height=2 * RING_HALF_HEIGHT,
-                         yaw=layout.params["ring_yaw"], mass=0.04)
+        objects.add_ring(
+            spec.worldbody,
+            "ring",
+            [rx, ry, z + RING_HALF_HEIGHT],
+            RING_RADIUS,
+            RING_WALL,
+            layout.params["color"],
+            segments=RING_SIDES,
+            height=2 * RING_HALF_HEIGHT,
+            yaw=layout.params["ring_yaw"],
+            mass=0.04,
+        )
 
     def instruction(self, layout: Layout) -> Instruction:
         c = layout.params["color"]
         return Instruction(
             goal=f"Put the {c} ring onto the pole.",
-            steps=(f"Grasp the {c} ring.", "Move the ring above the pole.", "Lower the ring over the pole and let go.",
-                   "Return both arms to their rest pose."),
+            steps=(
+                f"Grasp the {c} ring.",
+                "Move the ring above the pole.",
+                "Lower the ring over the pole and let go.",
+                "Return both arms to their rest pose.",
+            ),
             paraphrases=(
                 f"Stack the {c} ring on the vertical pole.",
                 f"Slide the {c} ring down over the pole.",
@@ -150,6 +177,7 @@ class RingStacking(Task):
             arm, _ = best_arm(frames, [base_point(view, ring_w), pole])
             frame = frames[arm]
             grip_b, yaw = _grip_side(view, frame, ring_w)
+
             def tip(v: "SimView") -> np.ndarray:
                 return np.array([pole_w[0], pole_w[1], top])
 

@@ -103,11 +103,28 @@ class SeqButtonPress(Task):
         cx, cy, h = layout.params["console"]
         yaw = layout.params["console_yaw"]
         # A solid cabinet (a fixture) with the buttons on its top.
-        objects.add_box(spec.worldbody, "console", [cx, cy, h / 2], [CONSOLE_HALF[0], CONSOLE_HALF[1], h / 2],
-                        (0.3, 0.32, 0.36, 1.0), yaw=yaw, free=False, contact=objects.FIXTURE)
+        objects.add_box(
+            spec.worldbody,
+            "console",
+            [cx, cy, h / 2],
+            [CONSOLE_HALF[0], CONSOLE_HALF[1], h / 2],
+            (0.3, 0.32, 0.36, 1.0),
+            yaw=yaw,
+            free=False,
+            contact=objects.FIXTURE,
+        )
         for c in COLORS:
-            objects.add_button(spec.worldbody, f"button_{c}", layout.params["buttons"][c], c, cap_radius=CAP_RADIUS,
-                               cap_height=CAP_HEIGHT, travel=TRAVEL, housing_half=HOUSING_HALF, yaw=yaw)
+            objects.add_button(
+                spec.worldbody,
+                f"button_{c}",
+                layout.params["buttons"][c],
+                c,
+                cap_radius=CAP_RADIUS,
+                cap_height=CAP_HEIGHT,
+                travel=TRAVEL,
+                housing_half=HOUSING_HALF,
+                yaw=yaw,
+            )
             # The cap rests on its welded housing, and MuJoCo does not filter contacts between a child and
             # a parent welded to the world: without this the housing holds the cap up (the joint limit
             # already bounds the travel).
@@ -167,23 +184,30 @@ class SeqButtonPress(Task):
                 arm, _ = best_arm(frames, [top_b])
                 # Nearly straight down, turned towards the button from the arm's mount: an untwisted wrist.
                 rot = pitched_rot(frames[arm].azimuth(top_b), np.deg2rad(80.0))
-                steps.append((arm, [
-                    # Turn the wrist first, where the arm is comfortable, then reach: a large turn on
-                    # the way can lead the IK into a wrist limit.
-                    Move(tuck[arm], rot, gripper=CLOSED, speed=0.3, angular_speed=1.5),
-                    Move(top_b + [0.0, 0.0, 0.06], rot, speed=0.3),
-                    # The fingertips sit 1.4 cm beyond the EE; push the cap 2 mm past its travel.
-                    Move(top_b + [0.0, 0.0, 0.0137 - TRAVEL - 0.002], rot, speed=0.06, tol=0.004, timeout=1.0),
-                    Move(top_b + [0.0, 0.0, 0.06], rot, speed=0.15),
-                    Move(tuck[arm], None, speed=0.3),
-                ]))
+                steps.append(
+                    (
+                        arm,
+                        [
+                            # Turn the wrist first, where the arm is comfortable, then reach: a large turn on
+                            # the way can lead the IK into a wrist limit.
+                            Move(tuck[arm], rot, gripper=CLOSED, speed=0.3, angular_speed=1.5),
+                            Move(top_b + [0.0, 0.0, 0.06], rot, speed=0.3),
+                            # The fingertips sit 1.4 cm beyond the EE; push the cap 2 mm past its travel.
+                            Move(top_b + [0.0, 0.0, 0.0137 - TRAVEL - 0.002], rot, speed=0.06, tol=0.004, timeout=1.0),
+                            Move(top_b + [0.0, 0.0, 0.06], rot, speed=0.15),
+                            Move(tuck[arm], None, speed=0.3),
+                        ],
+                    )
+                )
             return Arms(in_turns(steps))
 
-        return WholeBodyExpert(lambda view: [
-            Arms({arm: [Move(tucked(arm), None, speed=0.3)] for arm in ("left", "right")}),
-            Together([Drive(goal), Lift(PRESS_LIFT), Look(at=centre_top)]),
-            Deferred(press_all),
-            Drive(standoff_pose(near, yaw, STANDOFF + 0.3)),
-            Together([Lift(0.0), Look(angles=(0.0, 0.0))]),
-            Arms({arm: [Home(gripper=1.0)] for arm in ("left", "right")}),
-        ])
+        return WholeBodyExpert(
+            lambda view: [
+                Arms({arm: [Move(tucked(arm), None, speed=0.3)] for arm in ("left", "right")}),
+                Together([Drive(goal), Lift(PRESS_LIFT), Look(at=centre_top)]),
+                Deferred(press_all),
+                Drive(standoff_pose(near, yaw, STANDOFF + 0.3)),
+                Together([Lift(0.0), Look(angles=(0.0, 0.0))]),
+                Arms({arm: [Home(gripper=1.0)] for arm in ("left", "right")}),
+            ]
+        )

@@ -80,9 +80,7 @@ def spoon_in_bowl(view: "SimView") -> bool:
 
 
 def touching_bowl(view: "SimView") -> bool:
-    return any(
-        view.in_contact(finger, "bowl") for arm in view.robot.arms.values() for finger in arm.finger_bodies
-    )
+    return any(view.in_contact(finger, "bowl") for arm in view.robot.arms.values() for finger in arm.finger_bodies)
 
 
 @register
@@ -124,13 +122,29 @@ class SpoonInBowl(Task):
         z = scene.TABLE_HEIGHT
         bx, by = layout.params["bowl"]
         yaw = layout.params["bowl_yaw"]
-        add_vessel(spec.worldbody, "bowl", [bx, by, z], BOWL, (0.85, 0.35, 0.2, 1.0), mass=0.12,
-                   quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)], contact=BOWL_CONTACT, priority=1,
-                   inner_rgba=(0.95, 0.9, 0.8, 1.0))
+        add_vessel(
+            spec.worldbody,
+            "bowl",
+            [bx, by, z],
+            BOWL,
+            (0.85, 0.35, 0.2, 1.0),
+            mass=0.12,
+            quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)],
+            contact=BOWL_CONTACT,
+            priority=1,
+            inner_rgba=(0.95, 0.9, 0.8, 1.0),
+        )
         sx, sy = layout.params["spoon"]
         # The sampled spot is the handle's centre (the body origin), where the fingers will close.
-        add_spoon(spec.worldbody, "spoon", [sx, sy, z], "wood", yaw=layout.params["spoon_yaw"],
-                  handle_half=HANDLE_HALF, head_half=HEAD_HALF)
+        add_spoon(
+            spec.worldbody,
+            "spoon",
+            [sx, sy, z],
+            "wood",
+            yaw=layout.params["spoon_yaw"],
+            handle_half=HANDLE_HALF,
+            head_half=HEAD_HALF,
+        )
 
     def instruction(self, layout: Layout) -> Instruction:
         return Instruction(
@@ -185,6 +199,7 @@ class SpoonInBowl(Task):
 
 
 # --- expert pieces -----------------------------------------------------------------------------------
+
 
 def rim_grasp(view: "SimView", frame: ArmFrame) -> tuple[np.ndarray, float]:
     """(EE point (base frame), closing yaw) pinching the middle of the wall segment nearest the arm.

@@ -12,18 +12,43 @@ from sim.tasks.base import SimError, task_names
 
 _MULTITASK_5 = ("cup_grasping", "package_sorting", "block_sorting", "switch_pressing", "flower_arranging")
 _MULTITASK_10 = _MULTITASK_5 + (
-    "table_setting", "charger_plugging", "fruit_sorting", "number_ordering", "paper_shredding",
+    "table_setting",
+    "charger_plugging",
+    "fruit_sorting",
+    "number_ordering",
+    "paper_shredding",
 )
 SUITES: dict[str, tuple[str, ...]] = {
     "zero-shot": (
-        "block_sorting", "fruit_sorting", "number_ordering", "switch_pressing", "ring_stacking", "cup_grasping",
-        "towel_folding", "table_setting", "paper_shredding", "charger_plugging", "flower_arranging",
+        "block_sorting",
+        "fruit_sorting",
+        "number_ordering",
+        "switch_pressing",
+        "ring_stacking",
+        "cup_grasping",
+        "towel_folding",
+        "table_setting",
+        "paper_shredding",
+        "charger_plugging",
+        "flower_arranging",
         "package_sorting",  # the 12 seen tasks; then the 5 unseen ones
-        "toy_basket_placement", "rope_tightening", "bean_pouring", "table_wiping", "pot_lid_covering",
+        "toy_basket_placement",
+        "rope_tightening",
+        "bean_pouring",
+        "table_wiping",
+        "pot_lid_covering",
     ),
-    "finetune-19": _MULTITASK_10 + (
-        "cup_triangle_stacking", "spoon_in_bowl", "glasses_rack_placement", "ring_stacking", "color_block_sorting",
-        "water_pouring", "power_cord_plugging", "object_to_basket", "pencil_case_packing",
+    "finetune-19": _MULTITASK_10
+    + (
+        "cup_triangle_stacking",
+        "spoon_in_bowl",
+        "glasses_rack_placement",
+        "ring_stacking",
+        "color_block_sorting",
+        "water_pouring",
+        "power_cord_plugging",
+        "object_to_basket",
+        "pencil_case_packing",
     ),
     "multitask-10": _MULTITASK_10,
     "multitask-5": _MULTITASK_5,

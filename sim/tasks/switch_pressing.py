@@ -81,8 +81,14 @@ class SwitchPressing(Task):
     def build(self, spec: "mujoco.MjSpec", layout: Layout) -> None:
         scene.add_table(spec)
         x, y = layout.params["switch"]
-        objects.add_rocker_switch(spec.worldbody, "switch", [x, y, scene.TABLE_HEIGHT], layout.params["color"],
-                                  shape=SWITCH, yaw=layout.params["switch_yaw"])
+        objects.add_rocker_switch(
+            spec.worldbody,
+            "switch",
+            [x, y, scene.TABLE_HEIGHT],
+            layout.params["color"],
+            shape=SWITCH,
+            yaw=layout.params["switch_yaw"],
+        )
 
     def instruction(self, layout: Layout) -> Instruction:
         c = layout.params["color"]

@@ -42,7 +42,9 @@ class VesselShape:
         return self.radius - self.wall
 
 
-def _free_body(parent: mujoco.MjsBody, name: str, pos: Vec, quat: Vec, free: bool, mass: float | None) -> mujoco.MjsBody:
+def _free_body(
+    parent: mujoco.MjsBody, name: str, pos: Vec, quat: Vec, free: bool, mass: float | None
+) -> mujoco.MjsBody:
     if not name:
         raise SimError("props need a non-empty body name")
     body = parent.add_body(name=name, pos=[float(p) for p in pos], quat=[float(q) for q in quat])
@@ -76,9 +78,17 @@ def add_vessel(
     rgba_l = color(rgba)
     n = shape.segments
     part = None if mass is None or not free else mass / (n + 1)
-    _geom(body, f"{name}/floor", mujoco.mjtGeom.mjGEOM_CYLINDER, [shape.radius * 0.97, shape.floor / 2],
-         color(inner_rgba) if inner_rgba is not None else rgba_l, contact, pos=[0, 0, shape.floor / 2], mass=part,
-         priority=priority)
+    _geom(
+        body,
+        f"{name}/floor",
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        [shape.radius * 0.97, shape.floor / 2],
+        color(inner_rgba) if inner_rgba is not None else rgba_l,
+        contact,
+        pos=[0, 0, shape.floor / 2],
+        mass=part,
+        priority=priority,
+    )
     r_mid = shape.radius - shape.wall / 2
     # Chord half length at the mid radius, slightly enlarged so neighbouring boxes overlap (no gaps).
     half_chord = r_mid * np.tan(np.pi / n) * 1.02
@@ -86,9 +96,16 @@ def add_vessel(
     for k in range(n):
         theta = 2 * np.pi * k / n
         _geom(
-            body, f"{name}/wall{k}", mujoco.mjtGeom.mjGEOM_BOX, [shape.wall / 2, half_chord, hz], rgba_l, contact,
+            body,
+            f"{name}/wall{k}",
+            mujoco.mjtGeom.mjGEOM_BOX,
+            [shape.wall / 2, half_chord, hz],
+            rgba_l,
+            contact,
             pos=[r_mid * np.cos(theta), r_mid * np.sin(theta), shape.floor + hz],
-            quat=[np.cos(theta / 2), 0.0, 0.0, np.sin(theta / 2)], mass=part, priority=priority,
+            quat=[np.cos(theta / 2), 0.0, 0.0, np.sin(theta / 2)],
+            mass=part,
+            priority=priority,
         )
     return body
 
@@ -114,16 +131,34 @@ def add_plate(
     body = _free_body(parent, name, pos, (1, 0, 0, 0), True, mass)
     slide = Contact(friction=(friction, 0.005, 0.0001), condim=3)
     rgba_l = color(rgba)
-    _geom(body, f"{name}/disc", mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, thickness / 2], rgba_l, slide,
-         pos=[0, 0, thickness / 2], mass=mass * 0.7, priority=1)
+    _geom(
+        body,
+        f"{name}/disc",
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        [radius, thickness / 2],
+        rgba_l,
+        slide,
+        pos=[0, 0, thickness / 2],
+        mass=mass * 0.7,
+        priority=1,
+    )
     n = 16
     half_chord = (radius - rim / 2) * np.tan(np.pi / n) * 1.02
     for k in range(n):
         theta = 2 * np.pi * k / n
         r = radius - rim / 2
-        _geom(body, f"{name}/rim{k}", mujoco.mjtGeom.mjGEOM_BOX, [rim / 2, half_chord, rim / 2], rgba_l, slide,
-             pos=[r * np.cos(theta), r * np.sin(theta), thickness + rim / 2],
-             quat=[np.cos(theta / 2), 0.0, 0.0, np.sin(theta / 2)], mass=mass * 0.3 / n, priority=1)
+        _geom(
+            body,
+            f"{name}/rim{k}",
+            mujoco.mjtGeom.mjGEOM_BOX,
+            [rim / 2, half_chord, rim / 2],
+            rgba_l,
+            slide,
+            pos=[r * np.cos(theta), r * np.sin(theta), thickness + rim / 2],
+            quat=[np.cos(theta / 2), 0.0, 0.0, np.sin(theta / 2)],
+            mass=mass * 0.3 / n,
+            priority=1,
+        )
     return body
 
 
@@ -150,12 +185,36 @@ def add_lid(
         raise SimError(f"lid lip radius {lip_radius} must be below the lid radius {radius}")
     body = _free_body(parent, name, pos, (1, 0, 0, 0), True, mass)
     rgba_l = color(rgba)
-    _geom(body, f"{name}/disc", mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, thickness / 2], rgba_l, FIXTURE,
-         pos=[0, 0, thickness / 2], mass=mass * 0.6)
-    _geom(body, f"{name}/lip", mujoco.mjtGeom.mjGEOM_CYLINDER, [lip_radius, lip_depth / 2], rgba_l, FIXTURE,
-         pos=[0, 0, -lip_depth / 2], mass=mass * 0.2)
-    _geom(body, f"{name}/knob", mujoco.mjtGeom.mjGEOM_CYLINDER, [knob_radius, knob_height / 2], color("black"),
-         GRIPPABLE, pos=[0, 0, thickness + knob_height / 2], mass=mass * 0.2)
+    _geom(
+        body,
+        f"{name}/disc",
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        [radius, thickness / 2],
+        rgba_l,
+        FIXTURE,
+        pos=[0, 0, thickness / 2],
+        mass=mass * 0.6,
+    )
+    _geom(
+        body,
+        f"{name}/lip",
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        [lip_radius, lip_depth / 2],
+        rgba_l,
+        FIXTURE,
+        pos=[0, 0, -lip_depth / 2],
+        mass=mass * 0.2,
+    )
+    _geom(
+        body,
+        f"{name}/knob",
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        [knob_radius, knob_height / 2],
+        color("black"),
+        GRIPPABLE,
+        pos=[0, 0, thickness + knob_height / 2],
+        mass=mass * 0.2,
+    )
     body.add_site(name=f"{name}/knob", pos=[0, 0, thickness + knob_height / 2], size=[0.005, 0, 0])
     return body
 
@@ -181,9 +240,25 @@ def add_spoon(
     ex, ey, ez = (float(v) for v in head_half)
     body = _free_body(parent, name, pos, (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)), True, mass)
     rgba_l = color(rgba)
-    _geom(body, f"{name}/handle", mujoco.mjtGeom.mjGEOM_BOX, [hx, hy, hz], rgba_l, GRIPPABLE, pos=[0, 0, hz],
-         mass=mass * 0.6)
-    _geom(body, f"{name}/head", mujoco.mjtGeom.mjGEOM_ELLIPSOID, [ex, ey, ez], rgba_l, GRIPPABLE,
-         pos=[hx + ex * 0.8, 0, ez], mass=mass * 0.4)
+    _geom(
+        body,
+        f"{name}/handle",
+        mujoco.mjtGeom.mjGEOM_BOX,
+        [hx, hy, hz],
+        rgba_l,
+        GRIPPABLE,
+        pos=[0, 0, hz],
+        mass=mass * 0.6,
+    )
+    _geom(
+        body,
+        f"{name}/head",
+        mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+        [ex, ey, ez],
+        rgba_l,
+        GRIPPABLE,
+        pos=[hx + ex * 0.8, 0, ez],
+        mass=mass * 0.4,
+    )
     body.add_site(name=f"{name}/head", pos=[hx + ex * 0.8, 0, ez], size=[0.005, 0, 0])
     return body

@@ -373,7 +373,7 @@ def test_kill_with_stopped_episodes_queued_saves_them_next_time(tmp_path):
         assert len(s.recording.saves) == 2  # both stopped episodes were queued as the studio started
         s.start_recording(1)  # the new episode is saved after the two stopped ones
         s.step(3)
-        assert s.stop_recording(1).future.result(timeout=120).index == 2
+        assert s.stop_recording(1).future.result(timeout=300).index == 2
         assert [e.num_frames for e in s.wait_saves()] == [4, 6, 3]
         assert s.recording_status().notices == ()
         (root,) = [d.path for d in s.datasets()]

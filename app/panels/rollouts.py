@@ -154,10 +154,11 @@ class RolloutsPanel:
         self.ctx.studio.lock.require(self.ctx.client_id)
         self._stop()
 
-    def _stop(self, _=None) -> None:
+    def _stop(self, _=None, ended: str | None = None) -> None:
         """Stop within one control tick: the driver is detached first (the next tick already uses the held
         teleop command, so the chunk in flight is abandoned and the robot holds where it is); closing the
-        policy worker process, which takes seconds, happens on a thread afterwards."""
+        policy worker process, which takes seconds, happens on a thread afterwards. ``ended``: the status
+        of a rollout that finished or failed by itself, kept on the page (a failed load says why)."""
         self._owner = False
         studio = self.ctx.studio
         driver = getattr(studio, "driver", None)
@@ -165,7 +166,7 @@ class RolloutsPanel:
             studio.driver = None  # the control thread reads it once per tick
             studio.hold_still()  # waits out the current tick, then holds the measured poses
             with self._status_lock:
-                self.status.content = "**stopped** — the robot holds where it is."
+                self.status.content = ended or "**stopped** — the robot holds where it is."
             threading.Thread(target=driver.stop, name="wall-rollout-stop", daemon=True).start()
         if studio.recording.active is not None:
             studio.stop_recording(self.ctx.client_id)
@@ -221,12 +222,13 @@ class RolloutsPanel:
             if self.ctx.studio.driver is not driver:
                 return  # stopped meanwhile: the page already says so
             self.status.content = "  \n".join(lines)
+        if s.state in ("done", "failed") and self._owner:
+            self._stop(ended=self.status.content + "  \nthe robot holds where it is.")
+            return
         self.progress.value = float(s.progress)
         if s.chunk_paths is not None and s.chunk_serial != self._serial:
             self._serial = s.chunk_serial
             self._draw_chunk(s.chunk_paths)
-        if s.state in ("done", "failed") and self._owner:
-            self._stop()
 
     def _draw_chunk(self, paths: list[np.ndarray]) -> None:
         scene = self.ctx.client.scene

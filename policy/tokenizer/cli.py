@@ -130,6 +130,9 @@ def _fit_fast_cli(args: argparse.Namespace, train: Arrays, val: Arrays) -> dict[
 
 
 def main(argv: list[str] | None = None) -> int:
+    from sim.env_defaults import configure_environment
+
+    configure_environment()
     args = _parser().parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(max(1, args.threads))

@@ -13,6 +13,7 @@ import mujoco.
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Mapping
 
 DEFAULTS = {
@@ -34,6 +35,9 @@ def configure_environment(*, render_worker: bool = False) -> None:
     """Set :data:`DEFAULTS` (and, in a render worker process, :data:`WORKER_DEFAULTS`) where unset. Idempotent."""
     for key, value in (DEFAULTS | (WORKER_DEFAULTS if render_worker else {})).items():
         os.environ.setdefault(key, value)
+    # lerobot's SuppressProgressBars turns datasets' bars back on when it exits (which would bring the "Map"
+    # bars back); with the variable set, datasets refuses and warns each time instead: silence that warning.
+    warnings.filterwarnings("ignore", message="Cannot enable progress bars", category=UserWarning)
 
 
 def child_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:

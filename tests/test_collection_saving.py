@@ -141,6 +141,8 @@ QUIET_CHILD = textwrap.dedent(
     import sys
     sys.path.insert(0, {repo!r})
     sys.path.insert(0, {tests!r})
+    from sim.env_defaults import configure_environment
+    configure_environment()  # as every entry point does first
     from test_collection import make_schema, record
     from collection import Recorder
     with Recorder(sys.argv[1], make_schema(), vcodec=sys.argv[2]) as rec:
@@ -160,3 +162,5 @@ def test_encoders_log_nothing(tmp_path, vcodec):
     assert proc.returncode == 0 and proc.stdout.strip() == "DONE", proc.stderr[-2000:]
     noise = [line for line in proc.stderr.splitlines() if "x264" in line or "Svt[" in line or "SVT" in line]
     assert noise == [], noise[:5]
+    bars = [line for line in proc.stderr.splitlines() if "Map" in line or "progress bars" in line]
+    assert bars == [], bars[:5]  # lerobot's per-episode datasets "Map" bars (and datasets' warnings) stay off

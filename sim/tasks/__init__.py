@@ -39,7 +39,9 @@ from sim.tasks import (  # noqa: F401  isort: skip
     shape_sorting,
     spoon_in_bowl,
     switch_pressing,
+    table_setting,
     table_wiping,
+    towel_folding,
     toy_basket_placement,
     water_pouring,
 )

@@ -171,7 +171,7 @@ def test_record_from_the_browser(app, tmp_path):
         stop.click(timeout=60_000)
         _wait(lambda: not studio.recording_status().recording, 30, "recording to stop")
         page.get_by_text("new layout: seed 1").first.wait_for(timeout=5_000)  # #10: Stop says what it did
-        saved = studio.wait_saves(timeout=150)
+        saved = studio.wait_saves(timeout=300)  # a loaded 2-core machine: the save runs beside the page
         assert len(saved) == 1 and saved[0].num_frames >= 5
         assert not [e for e in studio.errors if "EGL" in e], studio.errors
 

@@ -10,6 +10,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from task_helpers import evaluate_now as _eval
+from task_helpers import set_free as _set_free
+from task_helpers import settle as _settle
 
 import sim.tasks.fruit_basket_placement as fruit_mod
 import sim.tasks.object_to_basket as obj_mod
@@ -17,7 +20,7 @@ import sim.tasks.shape_sorting as shape_mod
 import sim.tasks.toy_basket_placement as toy_mod
 from sim import scene
 from sim.env import make_env
-from sim.rotations import axis_angle_to_matrix, matrix_to_quat, quat_to_matrix
+from sim.rotations import axis_angle_to_matrix, quat_to_matrix
 from sim.rubric import RubricTracker
 from sim.tasks import baskets, objects
 from sim.tasks.base import SimError, get_task
@@ -35,24 +38,6 @@ Z = scene.TABLE_HEIGHT
 
 def _env(task: str, seed: int = 0, robot: str = "aloha"):
     return make_env(robot, task, seed=seed, fps=20, image_size=(32, 32))
-
-
-def _set_free(env, body: str, pos, rot=None) -> None:
-    rot = np.eye(3) if rot is None else rot
-    adr = env.model.joint(f"{body}/free").qposadr[0]
-    env.data.qpos[adr : adr + 3] = pos
-    env.data.qpos[adr + 3 : adr + 7] = matrix_to_quat(rot)
-    dadr = env.model.joint(f"{body}/free").dofadr[0]
-    env.data.qvel[dadr : dadr + 6] = 0.0
-    mujoco.mj_forward(env.model, env.data)
-
-
-def _settle(env, n: int = 10) -> None:
-    mujoco.mj_step(env.model, env.data, nstep=n)
-
-
-def _eval(env, scored=()) -> set[str]:
-    return env.task.evaluate(env.view, env.layout, frozenset(scored))
 
 
 def _in_basket_pos(env, local_xy, height: float, basket: str = "basket") -> np.ndarray:

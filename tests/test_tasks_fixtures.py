@@ -11,6 +11,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from task_helpers import evaluate_now as _eval
+from task_helpers import set_free as _set_free
 
 import sim.tasks.charger_plugging as plug_mod
 import sim.tasks.cup_triangle_stacking as cup_mod
@@ -18,7 +20,7 @@ import sim.tasks.drawer_organization as drawer_mod
 import sim.tasks.glasses_rack_placement as glasses_mod
 from sim import scene
 from sim.env import make_env
-from sim.rotations import axis_angle_to_matrix, matrix_to_quat
+from sim.rotations import axis_angle_to_matrix
 from sim.tasks import fixtures
 from sim.tasks.base import SimError, get_task
 from sim.tasks.clone import clone_expert
@@ -39,23 +41,9 @@ def _env(task: str, seed: int = 0):
     return make_env("aloha", task, seed=seed, fps=20, image_size=(32, 32))
 
 
-def _set_free(env, body: str, pos, rot=None) -> None:
-    rot = np.eye(3) if rot is None else rot
-    adr = env.model.joint(f"{body}/free").qposadr[0]
-    env.data.qpos[adr : adr + 3] = pos
-    env.data.qpos[adr + 3 : adr + 7] = matrix_to_quat(rot)
-    dadr = env.model.joint(f"{body}/free").dofadr[0]
-    env.data.qvel[dadr : dadr + 6] = 0.0
-    mujoco.mj_forward(env.model, env.data)
-
-
 def _settle(env, n: int = 200) -> None:
     """Physics steps with the servos holding, so props come to rest and contacts form."""
     mujoco.mj_step(env.model, env.data, nstep=n)
-
-
-def _eval(env, scored=()) -> set[str]:
-    return env.task.evaluate(env.view, env.layout, frozenset(scored))
 
 
 def _hold_still(env, arm: str, opening: float) -> np.ndarray:

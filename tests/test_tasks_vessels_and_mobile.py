@@ -11,6 +11,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from task_helpers import evaluate_now as _eval
+from task_helpers import set_free as _set_free
+from task_helpers import settle as _settle
 
 import sim.tasks.cup_grasping as cup_mod
 import sim.tasks.earphone_sorting as ear_mod
@@ -19,7 +22,7 @@ import sim.tasks.seq_button_press as btn_mod
 import sim.tasks.spoon_in_bowl as spoon_mod
 from sim import scene
 from sim.env import make_env
-from sim.rotations import axis_angle_to_matrix, matrix_to_quat
+from sim.rotations import axis_angle_to_matrix
 from sim.rubric import RubricTracker
 from sim.tasks.base import SimError, get_task
 from sim.tasks.mobile_primitives import Lift, Look, WholeBodyExpert, head_angles_to, in_view, project
@@ -41,24 +44,6 @@ MAX_REACH = SHOULDER_TO_WRIST + 0.0697 + 0.13 + 0.0137
 def _env(task: str, seed: int = 0, robot: str | None = None):
     robot = robot or get_task(task).robots[0]
     return make_env(robot, task, seed=seed, fps=20, image_size=(32, 32))
-
-
-def _set_free(env, body: str, pos, rot=np.eye(3)) -> None:
-    adr = env.model.joint(f"{body}/free").qposadr[0]
-    env.data.qpos[adr : adr + 3] = pos
-    env.data.qpos[adr + 3 : adr + 7] = matrix_to_quat(rot)
-    dadr = env.model.joint(f"{body}/free").dofadr[0]
-    env.data.qvel[dadr : dadr + 6] = 0.0
-    mujoco.mj_forward(env.model, env.data)
-
-
-def _settle(env, n: int = 10) -> None:
-    """A few physics steps with the servos holding, so resting contacts form."""
-    mujoco.mj_step(env.model, env.data, nstep=n)
-
-
-def _eval(env, scored=()) -> set[str]:
-    return env.task.evaluate(env.view, env.layout, frozenset(scored))
 
 
 # --- rubric tables and layouts -----------------------------------------------------------------------

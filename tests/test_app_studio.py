@@ -260,6 +260,37 @@ def test_review_episode(recorded):
         review.images(8)
 
 
+_DECODE_FROM_THREADS = """
+import sys, threading
+from app.recording.review import EpisodeReview
+review = EpisodeReview.load(sys.argv[1], 0)
+def work(k):
+    for i in range(200):
+        review.images((i + k) % review.num_frames)
+threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+print("decoded")
+"""
+
+
+def test_review_decodes_from_many_threads(recorded):
+    """A slider callback, playback and a second browser decode at once; torchcodec's shared decoder aborted
+    the whole server (SIGABRT in CI) until every decode took one lock. In a child, so a regression fails
+    this test instead of killing the suite."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    studio, _ = recorded
+    root = studio.dataset_path(studio.current_dataset())
+    repo = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, "-c", _DECODE_FROM_THREADS, str(root)], cwd=repo, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0 and "decoded" in out.stdout, (out.returncode, out.stderr[-2000:])
+
+
 def test_broken_datasets_are_listed(recorded):
     studio, _ = recorded
     bad_json = studio.data_dir / "bad_json"

@@ -6,6 +6,7 @@ recorded physics state at the slider's frame (set into a review env, then mirror
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -53,12 +54,13 @@ class ReviewPanel:
         self.scene = None
         self.mirror: SceneMirror | None = None
         self._last_play = 0.0
+        # Slider callbacks, playback and loading run on different threads; the review env and its mirror
+        # hold one frame at a time. Re-entrant: load() shows its first frame under the same lock.
+        self._lock = threading.RLock()
 
     # -- loading ---------------------------------------------------------------------------------
 
     def load(self, dataset: str, episode: int) -> None:
-        from app.recording import ReviewScene
-
         ctx = self.ctx
         note = ctx.client.add_notification(
             "Loading", f"{dataset} episode {episode}…", loading=True, with_close_button=False
@@ -67,6 +69,13 @@ class ReviewPanel:
             review = ctx.studio.review(dataset, episode)
         finally:
             note.remove()
+        with self._lock:
+            self._open(review, dataset, episode)
+
+    def _open(self, review, dataset: str, episode: int) -> None:
+        from app.recording import ReviewScene
+
+        ctx = self.ctx
         self.unload()
         self.review = review
         ann = review.annotation
@@ -92,6 +101,10 @@ class ReviewPanel:
         self._show_frame()
 
     def unload(self) -> None:
+        with self._lock:
+            self._unload_locked()
+
+    def _unload_locked(self) -> None:
         for h in self.images.values():
             h.remove()
         self.images = {}
@@ -232,6 +245,10 @@ class ReviewPanel:
         self._rubric()
 
     def _show_frame(self) -> None:
+        with self._lock:
+            self._show_frame_locked()
+
+    def _show_frame_locked(self) -> None:
         r = self.review
         if r is None:
             return

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from app.errors import AppError
+from collection.decode_lock import VIDEO_DECODE_LOCK
 
 
 @dataclass
@@ -73,7 +74,9 @@ class EpisodeReview:
 
     def images(self, frame: int) -> dict[str, np.ndarray]:
         """camera -> (H, W, 3) uint8 decoded from the dataset's videos at ``frame``."""
-        item = self._dataset[self._check(frame)]
+        frame = self._check(frame)
+        with VIDEO_DECODE_LOCK:
+            item = self._dataset[frame]
         out = {}
         for cam in self.cameras:
             chw = item[f"observation.images.{cam}"].numpy()  # (3, H, W) float in [0, 1]

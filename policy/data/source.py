@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from collection.decode_lock import VIDEO_DECODE_LOCK
 from policy.data.chunks import Trajectory, from_relative_actions
 from policy.data.mapping import SourceMapping
 from policy.errors import PolicyError
@@ -237,7 +238,8 @@ class LeRobotSource:
         start = float(meta.episodes[info.index][f"videos/{key}/from_timestamp"])
         stamps = [start + t / self.fps for t in range(info.length)]
         path = self.root / meta.get_video_file_path(info.index, key)
-        frames = decode_video_frames(path, stamps, self.dataset.tolerance_s, self.dataset.video_backend)
+        with VIDEO_DECODE_LOCK:
+            frames = decode_video_frames(path, stamps, self.dataset.tolerance_s, self.dataset.video_backend)
         out = np.stack([to_uint8_image(f) for f in frames])
         self._frames[(episode, key)] = out
         self._frames_bytes += out.nbytes

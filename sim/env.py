@@ -13,6 +13,7 @@ import numpy as np
 import sim.tasks  # noqa: F401  (the package's __init__ imports, and so registers, every task)
 from sim import action_space as A
 from sim.controller import Controller, ControllerConfig
+from sim.render_reuse import rebind, render_digest
 from sim.robots import build_robot, robot_names
 from sim.robots.robot_info import RobotInfo
 from sim.rotations import matrix_to_rot6d
@@ -70,7 +71,7 @@ class Env:
     # -- construction ----------------------------------------------------------------------------
 
     def _build(self, seed: int) -> None:
-        self._close_renderers()
+        old_digest = render_digest(self.model) if self._renderers else None
         self.seed = int(seed)
         self.layout: Layout = self.task.sample_layout(self.seed)
         spec, robot = build_robot(self.robot_name)
@@ -81,6 +82,7 @@ class Env:
         except ValueError as e:
             raise SimError(f"task {self.task.name!r} built a scene MuJoCo rejects: {e}") from e
         self.model.opt.timestep = 1.0 / (self.fps * self.substeps)
+        self._keep_renderers(old_digest)
         self.data = mujoco.MjData(self.model)
         self.view = SimView(self.model, self.data, self.robot)
         self._home()
@@ -211,6 +213,16 @@ class Env:
         vis = self.model.vis.global_
         vis.offwidth = max(vis.offwidth, w)
         vis.offheight = max(vis.offheight, h)
+
+    def _keep_renderers(self, old_digest: bytes | None) -> None:
+        """Rebind the renderers to the new model when its render assets are the old one's, else close them."""
+        for h, w in self._renderers:
+            self._ensure_framebuffer(h, w)  # as the old model was grown, so the digests compare
+        if old_digest is not None and render_digest(self.model) == old_digest:
+            for r in self._renderers.values():
+                rebind(r, self.model)
+        else:
+            self._close_renderers()
 
     def _close_renderers(self) -> None:
         for r in self._renderers.values():

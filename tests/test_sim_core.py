@@ -411,3 +411,41 @@ def test_render_cameras(env):
     assert env.render("head", width=32, height=24).shape == (24, 32, 3)
     with pytest.raises(SimError, match="left_wrist"):
         env.render("nope")
+
+
+@pytest.mark.parametrize(
+    ("task", "kept"), [("switch_pressing", True), ("pot_lid_covering", True), ("fruit_sorting", False)]
+)
+def test_new_layout_renders_as_a_fresh_env(task, kept):
+    """A new seed keeps the renderers when the render assets are unchanged (the per-episode context
+    upload is what render workers saved most of their time on) and draws exactly what a new env draws;
+    a layout with other meshes (fruit_sorting's fruits) gets new renderers."""
+    env = make_env("aloha", task, seed=0, image_size=(24, 32))
+    sizes = ((24, 32), (12, 16))
+    for h, w in sizes:
+        env.render("head", width=w, height=h)
+    before = dict(env._renderers)
+    env.reset(seed=1)
+    assert all(env._renderers.get(k) is r for k, r in before.items()) is kept
+    fresh = make_env("aloha", task, seed=1, image_size=(24, 32))
+    for (h, w), cam in zip(sizes * 2, env.robot.cameras, strict=False):
+        np.testing.assert_array_equal(env.render(cam, w, h), fresh.render(cam, w, h), err_msg=f"{cam} at {h}x{w}")
+    env.close()
+    fresh.close()
+
+
+def test_render_digest_sees_asset_changes():
+    from sim.render_reuse import render_digest
+
+    env = make_env("aloha", "switch_pressing", seed=0, image_size=(24, 32))
+    m = env.model
+    base = render_digest(m)
+    assert base is not None and render_digest(m) == base
+    m.mesh_vert[0, 0] += 1e-3
+    assert render_digest(m) != base
+    m.mesh_vert[0, 0] -= 1e-3
+    m.tex_data[0] ^= 1
+    assert render_digest(m) != base
+    m.tex_data[0] ^= 1
+    m.vis.global_.offwidth += 1
+    assert render_digest(m) != base

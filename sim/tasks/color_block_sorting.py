@@ -10,19 +10,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from sim import scene
-from sim.tasks import objects, predicates
+from sim.tasks import objects
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
+from sim.tasks.patch_sorting import patch_sort_expert, placed_on_patches
 from sim.tasks.placement import scatter
-from sim.tasks.primitives import (
-    PickPlaceParams,
-    PlannedExpert,
-    arm_frames,
-    base_point,
-    home_both,
-    ready_both,
-    transfer_plan,
-    with_retreats,
-)
+from sim.tasks.primitives import PickPlaceParams, PlannedExpert
 
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco
@@ -99,35 +91,9 @@ class ColorBlockSorting(Task):
         )
 
     def evaluate(self, view: "SimView", layout: Layout, scored: frozenset[str]) -> set[str]:
-        z = scene.TABLE_HEIGHT
-        done = {
-            f"place_{c}"
-            for c in COLORS
-            if predicates.placed_in(
-                view,
-                f"block_{c}",
-                [*layout.params["patches"][c], z],
-                [PATCH_HALF + 0.005] * 2,
-                max_height=2 * BLOCK_HALF + 0.01,
-            )
-        }
-        if {f"place_{c}" for c in COLORS} <= (scored | done) and predicates.retracted(
-            view, predicates.home_ee_base(view), [f"block_{c}" for c in COLORS]
-        ):
-            done.add("retract")
-        return done
+        targets = {f"place_{c}": (f"block_{c}", layout.params["patches"][c]) for c in COLORS}
+        return placed_on_patches(view, targets, PATCH_HALF, 2 * BLOCK_HALF, scored)
 
     def expert(self, layout: Layout) -> PlannedExpert:
-        z = scene.TABLE_HEIGHT
-
-        def plan(view: "SimView"):
-            frames = arm_frames(view)
-            steps = []
-            for c in COLORS:
-                block = f"block_{c}"
-                target = base_point(view, [*layout.params["patches"][c], z + BLOCK_HALF])
-                relay = base_point(view, [*layout.params["relay"], z + BLOCK_HALF])
-                steps += transfer_plan(frames, block, base_point(view, view.body_pos(block)), target, relay, GRASP)
-            return with_retreats([ready_both(), *steps, home_both()])
-
-        return PlannedExpert(plan)
+        moves = [(f"block_{c}", layout.params["patches"][c], np.pi / 2) for c in COLORS]
+        return patch_sort_expert(moves, layout.params["relay"], BLOCK_HALF, GRASP)

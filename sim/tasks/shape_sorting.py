@@ -16,19 +16,11 @@ import mujoco
 import numpy as np
 
 from sim import scene
-from sim.tasks import objects, predicates
+from sim.tasks import objects
 from sim.tasks.base import Instruction, Layout, RubricStep, Task, register
+from sim.tasks.patch_sorting import patch_sort_expert, placed_on_patches
 from sim.tasks.placement import scatter
-from sim.tasks.primitives import (
-    PickPlaceParams,
-    PlannedExpert,
-    arm_frames,
-    base_point,
-    home_both,
-    ready_both,
-    transfer_plan,
-    with_retreats,
-)
+from sim.tasks.primitives import PickPlaceParams, PlannedExpert
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.view import SimView
@@ -157,37 +149,9 @@ class ShapeSorting(Task):
         )
 
     def evaluate(self, view: "SimView", layout: Layout, scored: frozenset[str]) -> set[str]:
-        z = scene.TABLE_HEIGHT
-        done = {
-            f"place_{s}"
-            for s in SHAPES
-            if predicates.placed_in(
-                view,
-                f"obj_{s}",
-                [*layout.params["patches"][s], z],
-                [PATCH_HALF + 0.005] * 2,
-                max_height=2 * HALF + 0.01,
-            )
-        }
-        if {f"place_{s}" for s in SHAPES} <= (scored | done) and predicates.retracted(
-            view, predicates.home_ee_base(view), [f"obj_{s}" for s in SHAPES]
-        ):
-            done.add("retract")
-        return done
+        targets = {f"place_{s}": (f"obj_{s}", layout.params["patches"][s]) for s in SHAPES}
+        return placed_on_patches(view, targets, PATCH_HALF, 2 * HALF, scored)
 
     def expert(self, layout: Layout) -> PlannedExpert:
-        z = scene.TABLE_HEIGHT
-
-        def plan(view: "SimView"):
-            frames = arm_frames(view)
-            relay = base_point(view, [*layout.params["relay"], z + HALF])
-            steps = []
-            for s in SHAPES:
-                body = f"obj_{s}"
-                target = base_point(view, [*layout.params["patches"][s], z + HALF])
-                steps += transfer_plan(
-                    frames, body, base_point(view, view.body_pos(body)), target, relay, GRASP, SYMMETRY[s]
-                )
-            return with_retreats([ready_both(), *steps, home_both()])
-
-        return PlannedExpert(plan)
+        moves = [(f"obj_{s}", layout.params["patches"][s], SYMMETRY[s]) for s in SHAPES]
+        return patch_sort_expert(moves, layout.params["relay"], HALF, GRASP)

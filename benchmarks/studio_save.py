@@ -1,0 +1,143 @@
+"""Studio background saving with the page open and teleop running (issue 13's studio goal).
+
+Starts the studio server with its defaults (224² × 3 cameras, H.264, one render process per core),
+opens the page in headless Chromium, takes control, and moves both arms' targets in slow circles for
+``--record`` seconds of recording. Then it stops (the episode saves in the background) and keeps
+teleoperating, with the page open, until the save is done. It prints:
+
+- the save rate (frames/s) and how long a recorded minute takes to save;
+- the live loop's tick rate, its p99 tick time and its overruns while the save ran;
+- the bare-render rate of this machine measured in the same run (``record_speed.bare_render``: one
+  process per core, stepping the sim and rendering the three cameras), and the ratio to it.
+
+Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/studio_save.py [--record 60] [--size 224]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import socket
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from sim.env_defaults import configure_environment  # noqa: E402
+
+configure_environment()
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait(predicate, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.1)
+    raise SystemExit(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+class Teleop(threading.Thread):
+    """Both arm targets on slow circles (3 cm radius, 4 s a turn) at 30 Hz, as a steady operator."""
+
+    def __init__(self, studio, client_id: int) -> None:
+        super().__init__(daemon=True)
+        from app.live.teleop import mat_to_quat
+
+        self.studio, self.client_id = studio, client_id
+        self.start_pose = {}
+        for arm in ("left", "right"):
+            pos, rot = studio.target_world(arm)
+            self.start_pose[arm] = (pos, mat_to_quat(rot))
+        self.stop_event = threading.Event()
+
+    def run(self) -> None:
+        t0 = time.monotonic()
+        while not self.stop_event.wait(1 / 30):
+            phase = 2 * math.pi * (time.monotonic() - t0) / 4.0
+            for arm, (pos, wxyz) in self.start_pose.items():
+                offset = 0.03 * (math.cos(phase) - 1), 0.03 * math.sin(phase), 0.0
+                self.studio.teleop_set_target(self.client_id, arm, pos + offset, wxyz)
+
+
+def run(args) -> dict:
+    from playwright.sync_api import sync_playwright
+    from record_speed import bare_render_parallel
+
+    from app.server import start
+    from app.studio import StudioConfig
+    from collection.render_pool import default_workers
+
+    cores = default_workers()
+    bare = bare_render_parallel(args.task, args.size, args.bare_frames, cores)
+    print(f"bare render ({cores} processes, {args.size}² × 3 cameras): {bare:.1f} frames/s", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = StudioConfig(task=args.task, image_size=(args.size, args.size))
+        server = start(port=_free_port(), data_dir=Path(tmp) / "data", config=cfg)
+        studio = server.studio
+        try:
+            with sync_playwright() as p:
+                browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+                page = browser.new_page(viewport={"width": 1000, "height": 700})
+                page.goto(server.url)
+                page.get_by_role("button", name="Take control").click(timeout=120_000)
+                _wait(lambda: studio.lock.holder is not None, 60, "the operator lock")
+                client_id = studio.lock.holder
+                teleop = Teleop(studio, client_id)
+                teleop.start()
+                time.sleep(2.0)
+                studio.start_recording(client_id)
+                time.sleep(args.record)
+                record = studio.stop_recording(client_id)
+                t_stop = time.monotonic()
+                before = studio.loop.stats()
+                saved = record.future.result(timeout=args.timeout)
+                save_s = time.monotonic() - t_stop
+                after = studio.loop.stats()
+                teleop.stop_event.set()
+                browser.close()
+        finally:
+            server.close()
+    rate = saved.num_frames / save_s
+    return {
+        "cores": cores,
+        "image_size": args.size,
+        "frames": saved.num_frames,
+        "save_seconds": round(save_s, 1),
+        "save_fps": round(rate, 2),
+        "minute_saves_in_min": round(30 / rate, 2),  # a recorded minute at 30 fps
+        "bare_render_fps": round(bare, 2),
+        "ratio_to_bare": round(rate / bare, 3),
+        "loop_rate_hz": round(after.rate_hz, 2),
+        "loop_overruns_during_save": after.overruns - before.overruns,
+        "loop_p99_ms": round(after.p99_ms, 2),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", default="color_block_sorting")
+    ap.add_argument("--size", type=int, default=224)
+    ap.add_argument("--record", type=float, default=60.0, help="seconds of teleop recorded")
+    ap.add_argument("--bare-frames", type=int, default=90)
+    ap.add_argument("--timeout", type=float, default=1800.0)
+    out = run(ap.parse_args())
+    for k, v in out.items():
+        print(f"{k:28s} {v}")
+
+
+if __name__ == "__main__":
+    main()

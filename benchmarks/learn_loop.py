@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -83,7 +84,9 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
         ]
         return cmd + (["--steps", str(args.steps)] if args.steps else [])
     steps = args.steps or _calibrated_steps(args, dataset, run)
-    save_every = max(1, round(steps * args.eval_every / args.minutes))
+    # Rounded up: rounding down put the last periodic save one step before the final one (2499 and 2500),
+    # and each was evaluated.
+    save_every = max(1, math.ceil(steps * args.eval_every / args.minutes))
     cmd = [
         sys.executable,
         "-m",

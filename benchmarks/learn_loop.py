@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 HELD_OUT_SEED = 0
 DEMO_SEED = 1000
+PROBE_STEPS = 60
 
 
 def _demos(args, data: Path) -> tuple[str, float | None]:
@@ -123,7 +124,13 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
 
 
 def _calibrated_steps(args, dataset: str, run: Path) -> int:
-    """Steps that fit the budget: time 30 steps of the same run on this machine, now."""
+    """Steps that fit the budget: time 60 steps of the same run on this machine, now.
+
+    The rate is the mean step time of the probe's second half. Its first steps decode every demo's
+    videos and build the bridge scenes for the first time (the trainer caches both), and a median
+    also misses the slower multimodal steps: a 30-step median overestimated pot_lid_covering's
+    step time by half (1.21 s against a measured 0.91 s mean), leaving a quarter of the budget unused.
+    """
     probe = run.parent / f".{run.name}_probe"
     cmd = [
         sys.executable,
@@ -136,7 +143,7 @@ def _calibrated_steps(args, dataset: str, run: Path) -> int:
         "--preset",
         args.preset,
         "--steps",
-        "30",
+        str(PROBE_STEPS),
         "--save-every",
         "1000",
         "--batch-size",
@@ -149,9 +156,14 @@ def _calibrated_steps(args, dataset: str, run: Path) -> int:
     ]
     subprocess.run(cmd, check=True, cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL)
     rows = [json.loads(line) for line in (probe / "metrics.jsonl").read_text().splitlines()]
-    step_s = sorted(r["step_s"] for r in rows[5:])[len(rows[5:]) // 2]
+    warm = [r["step_s"] for r in rows[PROBE_STEPS // 2 :]]
+    step_s = sum(warm) / len(warm)
     steps = max(10, int(60 * args.minutes / step_s))
-    print(f"calibration: {step_s:.3f} s/step (median of 25) -> {steps} steps in {args.minutes:g} min", flush=True)
+    print(
+        f"calibration: {step_s:.3f} s/step (mean of the probe's last {len(warm)}) -> {steps} steps in "
+        f"{args.minutes:g} min",
+        flush=True,
+    )
     return steps
 
 

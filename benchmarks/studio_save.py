@@ -10,7 +10,15 @@ teleoperating, with the page open, until the save is done. It prints:
 - the bare-render rate of this machine measured in the same run (``record_speed.bare_render``: one
   process per core, stepping the sim and rendering the three cameras), and the ratio to it.
 
-Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/studio_save.py [--record 60] [--size 224]``
+``--view shown`` (the default) lets headless Chromium draw the page's 3D view with its software
+WebGL on this machine's cores, as a browser without a GPU would. ``--view hidden`` hides the 3D view
+(``display: none``) once the page is live: the scene, camera images and GUI still stream to the
+page, but drawing it costs almost nothing, which approximates a browser drawing on a GPU (the
+server's own costs are the same). The page cannot be opened without WebGL at all: viser's GUI does
+not appear then.
+
+Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/studio_save.py [--record 60] [--size 224]
+[--view shown|hidden]``
 """
 
 from __future__ import annotations
@@ -95,6 +103,8 @@ def run(args) -> dict:
                 page.goto(server.url)
                 page.get_by_role("button", name="Take control").click(timeout=120_000)
                 _wait(lambda: studio.lock.holder is not None, 60, "the operator lock")
+                if args.view == "hidden":
+                    page.add_style_tag(content="canvas { display: none !important; }")
                 client_id = studio.lock.holder
                 teleop = Teleop(studio, client_id)
                 teleop.start()
@@ -114,6 +124,7 @@ def run(args) -> dict:
     rate = saved.num_frames / save_s
     return {
         "cores": cores,
+        "page_3d_view": args.view,
         "image_size": args.size,
         "frames": saved.num_frames,
         "save_seconds": round(save_s, 1),
@@ -134,6 +145,7 @@ def main() -> None:
     ap.add_argument("--record", type=float, default=60.0, help="seconds of teleop recorded")
     ap.add_argument("--bare-frames", type=int, default=90)
     ap.add_argument("--timeout", type=float, default=1800.0)
+    ap.add_argument("--view", choices=("shown", "hidden"), default="shown", help="the page's 3D view (see above)")
     out = run(ap.parse_args())
     for k, v in out.items():
         print(f"{k:28s} {v}")

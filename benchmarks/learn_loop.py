@@ -128,8 +128,9 @@ def _calibrated_steps(args, dataset: str, run: Path) -> int:
 
     The rate is the mean step time of the probe's second half. Its first steps decode every demo's
     videos and build the bridge scenes for the first time (the trainer caches both), and a median
-    also misses the slower multimodal steps: a 30-step median overestimated pot_lid_covering's
-    step time by half (1.21 s against a measured 0.91 s mean), leaving a quarter of the budget unused.
+    also misses the slower multimodal steps. The old 30-step median said 1.21 s/step for
+    pot_lid_covering, the run then averaged 0.65-0.70 s once warm and finished its 45-minute schedule
+    in 28 minutes; this probe said 0.89 s on the same data, still on the safe side.
     """
     probe = run.parent / f".{run.name}_probe"
     cmd = [

@@ -13,9 +13,9 @@ teleoperating, with the page open, until the save is done. It prints:
 ``--view shown`` (the default) lets headless Chromium draw the page's 3D view with its software
 WebGL on this machine's cores, as a browser without a GPU would. ``--view hidden`` hides the 3D view
 (``display: none``) once the page is live: the scene, camera images and GUI still stream to the
-page, but drawing it costs almost nothing, which approximates a browser drawing on a GPU (the
-server's own costs are the same). The page cannot be opened without WebGL at all: viser's GUI does
-not appear then.
+page, but it no longer draws the 3D view (measured here: Chromium's GPU process still took ~80% of a
+core for the rest of the page). The page cannot be opened without WebGL at all (``--disable-3d-apis``):
+viser's GUI does not appear then.
 
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/studio_save.py [--record 60] [--size 224]
 [--view shown|hidden]``

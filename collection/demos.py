@@ -14,8 +14,9 @@ one dataset, in seed order, through the recorder's single save queue.
 
 from __future__ import annotations
 
+import logging
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -28,6 +29,8 @@ from collection.names import safe_child
 from collection.recorder import Recorder
 from collection.render_pool import PooledRenderer, RenderPool, Scene, default_workers
 from collection.segments import segments_from_rubric
+
+log = logging.getLogger(__name__)
 
 
 def _rollout(env, rec: Recorder, max_frames: int | None) -> int:
@@ -72,6 +75,18 @@ def _annotation(env, task: str, robot: str, seed: int, num_frames: int) -> Episo
     )
 
 
+def _scene_of(pending) -> Scene | None:
+    """The scene a demo episode stopped by a killed run was recorded in (its hand-over context)."""
+    spec = pending.context.get("demo_scene")
+    try:
+        return Scene(
+            **{**spec, "image_size": tuple(spec["image_size"]), "cameras": tuple(spec["cameras"] or ()) or None}
+        )
+    except (TypeError, KeyError) as e:
+        log.warning("pending episode %s has no demo scene (%r); it stays pending", pending.name, e)
+        return None
+
+
 def record_demos(
     task: str,
     robot: str,
@@ -91,8 +106,9 @@ def record_demos(
     The dataset is ``root / dataset`` (default name ``<robot>_<task>``; the name is checked so it
     cannot leave ``root``) and is appended to when it already exists with the same setup.
     ``max_frames`` caps each episode below the task's own ``max_steps``; ``workers`` render
-    processes draw the cameras (default: one per core). Returns a JSON-serialisable summary:
-    per-episode frames, task progress, success and files written.
+    processes draw the cameras (default: one per core). Demo episodes a killed run had recorded but
+    not saved are drawn and saved first. Returns a JSON-serialisable summary: per-episode frames,
+    task progress, success and files written, and how many stopped episodes were ``resumed``.
     """
     from sim.env import make_env
 
@@ -109,8 +125,14 @@ def record_demos(
     bar = tqdm(total=episodes, desc=f"{task} demos", unit="ep", disable=not progress)
     pool = RenderPool(workers)
     pool.warm_up(Scene(robot, task, seed, tuple(image_size), fps), wait=False)  # starts during the first rollout
+
+    def render_pending(pending):
+        scene = _scene_of(pending)
+        return None if scene is None else PooledRenderer(pool, scene)
+
     try:
-        with Recorder(path, schema, vcodec=vcodec) as rec:
+        with Recorder(path, schema, vcodec=vcodec, render_pending=render_pending) as rec:
+            resumed = rec.resumed
             for i in range(episodes):
                 ep_seed = seed + i
                 t_ep = time.perf_counter()
@@ -123,7 +145,11 @@ def record_demos(
                 n = _rollout(env, rec, max_frames)
                 ann = _annotation(env, task, robot, ep_seed, n)
                 scene = Scene(robot, task, ep_seed, tuple(image_size), fps, tuple(schema.cameras))
-                futures.append(rec.save_episode_async(ann, render=PooledRenderer(pool, scene)))
+                futures.append(
+                    rec.save_episode_async(
+                        ann, render=PooledRenderer(pool, scene), context={"demo_scene": asdict(scene)}
+                    )
+                )
                 rows.append(
                     {
                         "seed": ep_seed,
@@ -143,6 +169,8 @@ def record_demos(
                         f"progress {row['progress']:.0f}%, saved in {saved.seconds:.1f} s"
                     )
                 row.update(saved=saved)
+            for fut in resumed:
+                fut.result()
     finally:
         bar.close()
         env.close()
@@ -159,6 +187,7 @@ def record_demos(
         "fps": fps,
         "image_size": list(image_size),
         "episodes": rows,
+        "resumed": len(resumed),
         "frames": frames,
         "mean_progress": sum(r["progress"] for r in rows) / len(rows),
         "success_rate": sum(r["success"] for r in rows) / len(rows),

@@ -22,7 +22,8 @@ Threads: every lerobot call happens on one worker thread that runs the saves in 
 caller can record the next episode while the previous one encodes. The ``render`` callback of a
 save runs on that worker thread; one with a ``render_many(states)`` method (e.g.
 ``collection.render_pool.PooledRenderer``) is given all of an episode's missing frames at once, so
-it can draw them in parallel. Videos are encoded while frames are added (lerobot's
+it can draw them in parallel; the next queued save's stream is started as soon as the current one
+has fed its last frame, so the workers draw through the ~3 s its metadata and sealing take. Videos are encoded while frames are added (lerobot's
 ``streaming_encoding``: no PNG round trip), one encoder thread per camera; ``progress()`` reports
 each queued save's frames done, for progress bars and ETAs.
 """
@@ -45,7 +46,7 @@ import numpy as np
 
 from collection import journal
 from collection.annotations import ANNOTATIONS_PATH, LOCK_PATH, Annotations, EpisodeAnnotation
-from collection.encoding import DEFAULT_CODEC, check_codec, quiet_encoders
+from collection.encoding import DEFAULT_CODEC, check_codec, quiet_encoders, tune_encoders
 from collection.errors import CollectionError
 from collection.features import ACTION, CURRENT_KEYS, STATE, DatasetSchema, FeatureKeys, image_key, keys_of
 from collection.frame import RecordedFrame
@@ -135,6 +136,7 @@ class Recorder:
         self.encoder_threads = encoder_threads
         self.keys: FeatureKeys = CURRENT_KEYS  # the dataset's layout; an older dataset keeps its own
         quiet_encoders()
+        tune_encoders()
         self._store = PendingStore(self.root)
         try:
             self.recovered = self._recover()
@@ -154,6 +156,7 @@ class Recorder:
         self._pending: list[concurrent.futures.Future] = []
         self._progress: dict[str, SaveProgress] = {}  # queued saves in queue order, by source
         self._progress_lock = threading.Lock()  # entries come and go on two threads
+        self._drawings: dict[str, _Drawing] = {}  # queued saves' images to draw, by source
         self.last_rate: float | None = None  # frames/s of the last finished save
         # Saves of episodes an earlier process had stopped, queued before any new one.
         self.resumed: list[concurrent.futures.Future[SavedEpisode]] = self.resume_pending(render_pending)
@@ -328,8 +331,11 @@ class Recorder:
             raise CollectionError("some frames have no images; pass render=... to draw them from physics state")
         source = self._store.write(episode.instruction, episode.frames, annotation, context or {})
         self._episode = None
+        drawing = _Drawing(render, episode.frames)
+        with self._progress_lock:
+            self._drawings[source] = drawing
         return self._submit(
-            source, episode.instruction, len(episode.frames), self._save, episode, annotation, render, source
+            source, episode.instruction, len(episode.frames), self._save, episode, annotation, drawing, source
         )
 
     def pending(self) -> tuple[PendingEpisode, ...]:
@@ -367,6 +373,9 @@ class Recorder:
             finally:
                 with self._progress_lock:
                     done = self._progress.pop(source)
+                    drawing = self._drawings.pop(source, None)
+                if drawing is not None:
+                    drawing.close()
                 rate = done.rate()
                 if rate is not None and done.frames_done == done.frames_total:
                     self.last_rate = rate
@@ -384,17 +393,19 @@ class Recorder:
     def _save_pending(self, entry: PendingEpisode, render: Renderer | None) -> SavedEpisode:
         episode = _Episode(entry.instruction)
         episode.frames = self._store.load_frames(entry.name, self._checked)
-        return self._save(episode, entry.annotation, render, entry.name)
+        drawing = _Drawing(render, episode.frames)
+        try:
+            return self._save(episode, entry.annotation, drawing, entry.name)
+        finally:
+            drawing.close()
 
-    def _save(
-        self, episode: _Episode, annotation: EpisodeAnnotation, render: Renderer | None, source: str
-    ) -> SavedEpisode:
+    def _save(self, episode: _Episode, annotation: EpisodeAnnotation, drawing: _Drawing, source: str) -> SavedEpisode:
         """Save one episode; on failure it is rolled back and its pending file kept for the next open."""
         t0 = time.perf_counter()
         index = self._ds.meta.total_episodes
         journal.begin(self.root, index, source)
         try:
-            self._write_frames(index, episode, annotation, render, source)
+            self._write_frames(index, episode, annotation, drawing, source)
             self._ds.save_episode()
             _check_no_dropped_frames(self._ds)
             _seal(self._ds)
@@ -426,10 +437,10 @@ class Recorder:
         return SavedEpisode(index, n, tuple(files), seconds, ann)
 
     def _write_frames(
-        self, index: int, episode: _Episode, annotation: EpisodeAnnotation, render: Renderer | None, source: str
+        self, index: int, episode: _Episode, annotation: EpisodeAnnotation, drawing: _Drawing, source: str
     ) -> None:
         """One pass over the frames: render what is missing, feed lerobot (which encodes the videos
-        as frames arrive) and the MCAP file.
+        as frames arrive) and the MCAP file; then start drawing the next queued save's frames.
 
         Rendered images are dropped after use, so an episode recorded without images never holds
         all of them in memory at once.
@@ -444,7 +455,7 @@ class Recorder:
         keys = self.keys
         progress = self._progress.get(source)
         with mcap as write_mcap:
-            for k, (f, images) in enumerate(zip(episode.frames, self._images(render, episode.frames), strict=True)):
+            for k, (f, images) in enumerate(zip(episode.frames, self._images(drawing, episode.frames), strict=True)):
                 row = {image_key(cam): images[cam] for cam in self.schema.cameras}
                 row.update(
                     {
@@ -462,19 +473,30 @@ class Recorder:
                     write_mcap(replace(f, images=images))
                 if progress is not None:
                     progress = self._progress[source] = replace(progress, frames_done=k + 1)
+        self._start_next_drawing(source)
 
-    def _images(self, render: Renderer | None, frames: list[RecordedFrame]):
-        """Each frame's images, in order: recorded ones as they are, missing ones drawn by ``render``
-        (all at once through ``render.render_many`` when it has one)."""
-        missing = [k for k, f in enumerate(frames) if f.images is None]
-        many = getattr(render, "render_many", None) if missing else None
-        drawn = iter(many(np.stack([frames[k].physics_state for k in missing]))) if many is not None else None
+    def _start_next_drawing(self, source: str) -> None:
+        """Let the render workers start on the save queued after ``source`` while this one writes its
+        metadata (~3 s in which they would otherwise idle). A failure here shows in that save."""
+        with self._progress_lock:
+            order = list(self._progress)
+            after = order[order.index(source) + 1 :] if source in order else []
+            drawing = self._drawings.get(after[0]) if after else None
+        if drawing is not None:
+            try:
+                drawing.start()
+            except Exception as e:  # noqa: BLE001 - that save starts its drawing again and reports it
+                log.warning("could not start drawing the next episode early: %r", e)
+
+    def _images(self, drawing: _Drawing, frames: list[RecordedFrame]):
+        """Each frame's images, in order: recorded ones as they are, missing ones drawn."""
+        drawn = drawing.stream()
         for k, f in enumerate(frames):
             if f.images is not None:
                 yield f.images
                 continue
             try:
-                images = next(drawn) if drawn is not None else render(f.physics_state)
+                images = next(drawn) if drawn is not None else drawing.render(f.physics_state)
             except Exception as e:
                 raise CollectionError(f"rendering frame {k} from its physics state failed: {e!r}") from e
             yield self._checked_images(images)
@@ -521,6 +543,35 @@ class Recorder:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class _Drawing:
+    """The images one save must draw from physics states: through ``render.render_many`` when the
+    renderer has it (one stream for all of the episode's missing frames, which ``start()`` may open
+    before the save reaches them), else ``render(state)`` frame by frame."""
+
+    def __init__(self, render: Renderer | None, frames: list[RecordedFrame]) -> None:
+        self.render = render
+        self._states = [f.physics_state for f in frames if f.images is None]
+        self._many = getattr(render, "render_many", None) if self._states else None
+        self._stream = None
+
+    def start(self) -> None:
+        if self._stream is None and self._many is not None:
+            self._stream = self._many(np.stack(self._states))
+            start = getattr(self._stream, "start", None)
+            if start is not None:
+                start()
+
+    def stream(self):
+        """An iterator over the drawn frames, or None when they are drawn one by one."""
+        self.start()
+        return None if self._stream is None else iter(self._stream)
+
+    def close(self) -> None:
+        close = getattr(self._stream, "close", None)
+        if close is not None:
+            close()
 
 
 def _lock_dataset(root: Path):

@@ -34,7 +34,8 @@ import numpy as np
 from collection.errors import CollectionError
 
 CHUNK = 8  # frames per task: big enough to amortise the pipe, small enough to keep workers even
-AHEAD = 3  # chunks in flight per worker, so none waits for the next while the caller consumes
+AHEAD = 6  # chunks in flight per worker: none waits while the caller consumes, and a stream started
+# early covers the ~3 s an episode's save spends after its last frame
 
 
 @dataclass(frozen=True)
@@ -90,33 +91,14 @@ class RenderPool:
             for f in futures:
                 f.result()
 
-    def render_many(self, scene: Scene, states: np.ndarray) -> Iterator[dict[str, np.ndarray]]:
-        """camera -> (H, W, 3) uint8 for each row of ``states`` (N, P), in order, as they are drawn."""
+    def render_many(self, scene: Scene, states: np.ndarray) -> RenderStream:
+        """camera -> (H, W, 3) uint8 for each row of ``states`` (N, P), in order, as they are drawn.
+
+        Nothing is sent to the workers until the first frame is asked for, or ``start()``."""
         states = np.asarray(states, np.float64)
         if states.ndim != 2:
             raise CollectionError(f"physics states must be (N, P), got shape {states.shape}")
-        pool = self._pool()
-        starts = iter(range(0, len(states), CHUNK))
-        inflight: collections.deque[concurrent.futures.Future] = collections.deque()
-
-        def submit_next() -> None:
-            start = next(starts, None)
-            if start is not None:
-                inflight.append(pool.submit(_render_chunk, scene, states[start : start + CHUNK]))
-
-        try:
-            for _ in range(self.workers * AHEAD):
-                submit_next()
-            while inflight:
-                chunk = inflight.popleft().result()
-                submit_next()
-                yield from chunk
-        except concurrent.futures.process.BrokenProcessPool as e:
-            self._reset()
-            raise CollectionError(f"a render worker died ({e}); the pool restarts on the next save") from e
-        finally:
-            for f in inflight:
-                f.cancel()
+        return RenderStream(self, scene, states)
 
     def _reset(self) -> None:
         with self._lock:
@@ -137,6 +119,60 @@ class RenderPool:
         self.close()
 
 
+class RenderStream:
+    """The frames of one ``render_many`` call. At most ``workers * AHEAD`` chunks are in flight, so
+    frames drawn ahead of the caller stay bounded (~100 frames).
+
+    ``start()`` sends the first chunks at once: a recorder starts the next episode's stream while
+    it finishes writing the current one, so the workers do not idle through that tail.
+    """
+
+    def __init__(self, pool: RenderPool, scene: Scene, states: np.ndarray) -> None:
+        self.pool, self.scene, self.states = pool, scene, states
+        self._starts = iter(range(0, len(states), CHUNK))
+        self._inflight: collections.deque[concurrent.futures.Future] = collections.deque()
+        self._ready: collections.deque[dict[str, np.ndarray]] = collections.deque()
+        self._started = False
+
+    def start(self) -> RenderStream:
+        if not self._started:
+            self._started = True
+            for _ in range(self.pool.workers * AHEAD):
+                self._submit_next()
+        return self
+
+    def _submit_next(self) -> None:
+        start = next(self._starts, None)
+        if start is not None:
+            chunk = self.states[start : start + CHUNK]
+            self._inflight.append(self.pool._pool().submit(_render_chunk, self.scene, chunk))
+
+    def __iter__(self) -> Iterator[dict[str, np.ndarray]]:
+        return self
+
+    def __next__(self) -> dict[str, np.ndarray]:
+        self.start()
+        if not self._ready:
+            if not self._inflight:
+                raise StopIteration
+            try:
+                chunk = self._inflight.popleft().result()
+            except concurrent.futures.process.BrokenProcessPool as e:
+                self.close()
+                self.pool._reset()
+                raise CollectionError(f"a render worker died ({e}); the pool restarts on the next save") from e
+            self._submit_next()
+            self._ready.extend(chunk)
+        return self._ready.popleft()
+
+    def close(self) -> None:
+        """Cancel the chunks not drawn yet (a stream abandoned mid-way, e.g. by a failed save)."""
+        for f in self._inflight:
+            f.cancel()
+        self._inflight.clear()
+        self._starts = iter(())
+
+
 class PooledRenderer:
     """A recorder ``render`` callback backed by a pool: ``render_many`` draws a whole episode in
     parallel; calling it draws one frame (the recorder uses ``render_many`` when it is there)."""
@@ -145,7 +181,7 @@ class PooledRenderer:
         self.pool = pool
         self.scene = scene
 
-    def render_many(self, states: np.ndarray) -> Iterator[dict[str, np.ndarray]]:
+    def render_many(self, states: np.ndarray) -> RenderStream:
         return self.pool.render_many(self.scene, states)
 
     def __call__(self, physics_state: np.ndarray) -> dict[str, np.ndarray]:

@@ -13,6 +13,7 @@ import pytest
 from test_collection import CAMS, REPO, annotation, frame, image, load, make_schema, record
 
 from collection import Annotations, Recorder, episode_physics_states
+from collection.annotations import ANNOTATIONS_PATH
 from collection.features import CURRENT_KEYS, LEGACY_KEYS, keys_of
 
 
@@ -164,3 +165,82 @@ def test_encoders_log_nothing(tmp_path, vcodec):
     assert noise == [], noise[:5]
     bars = [line for line in proc.stderr.splitlines() if "Map" in line or "progress bars" in line]
     assert bars == [], bars[:5]  # lerobot's per-episode datasets "Map" bars (and datasets' warnings) stay off
+
+
+DEMOS_CHILD = textwrap.dedent(
+    """
+    import sys
+    sys.path.insert(0, {repo!r})
+    from sim.env_defaults import configure_environment
+    configure_environment()
+    import sim.tasks.color_block_sorting
+    from pathlib import Path
+    from collection import record_demos
+    record_demos("color_block_sorting", "aloha", 5, Path(sys.argv[1]), seed=4, image_size=(32, 32),
+                 max_frames=6, workers=2, progress=False)
+    print("FINISHED", flush=True)
+    """
+)
+
+
+def _children(pid: int) -> list[int]:
+    from pathlib import Path
+
+    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+
+
+def _alive(pid: int) -> bool:
+    from pathlib import Path
+
+    try:
+        return "\tZ" not in Path(f"/proc/{pid}/status").read_text().split("State:")[1].splitlines()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+
+
+def test_kill9_during_parallel_demos_keeps_saved_episodes_and_resumes_the_rest(tmp_path):
+    """kill -9 of ``demos`` with 2 render workers, once its first episode is committed: the workers die
+    with it, every committed episode loads, and the next run saves the stopped ones first, in seed order."""
+    import os
+    import signal
+    import time
+
+    import sim.tasks.color_block_sorting  # noqa: F401  (registers the task)
+    from collection import record_demos
+
+    ds_root = tmp_path / "aloha_color_block_sorting"
+    script = DEMOS_CHILD.format(repo=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 180
+        while not (ds_root / ANNOTATIONS_PATH).is_file() or not len(Annotations.load(ds_root)):
+            assert proc.poll() is None, f"the demos child exited early with code {proc.returncode}"
+            assert time.monotonic() < deadline, "no episode was committed within 180 s"
+            time.sleep(0.02)
+        workers = _children(proc.pid)
+        os.kill(proc.pid, signal.SIGKILL)
+        assert proc.wait(timeout=30) == -signal.SIGKILL
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert len(workers) >= 2  # the render pool (and its manager) ran as children
+    deadline = time.monotonic() + 20
+    while any(_alive(w) for w in workers):
+        assert time.monotonic() < deadline, "render workers outlived the killed demos run"
+        time.sleep(0.05)
+    committed = len(Annotations.load(ds_root))
+    assert 1 <= committed <= 5
+    summary = record_demos(
+        "color_block_sorting", "aloha", 1, tmp_path, seed=20, image_size=(32, 32), max_frames=6, progress=False
+    )
+    assert summary["resumed"] == 5 - committed  # every stopped episode, drawn again from its seed's scene
+    assert not any((ds_root / ".wall_pending").glob("*.npz"))
+    ann = Annotations.load(ds_root)
+    assert [ann.get(i).seed for i in range(6)] == [4, 5, 6, 7, 8, 20]
+    ds = load(ds_root)
+    assert ds.num_episodes == 6 and len(ds) == sum(ann.get(i).num_frames for i in range(6))
+    start = 0
+    for i in range(6):  # every episode's frames decode
+        assert ds[start]["episode_index"].item() == i
+        assert ds[start]["observation.images.head"].shape == (3, 32, 32)
+        start += ann.get(i).num_frames

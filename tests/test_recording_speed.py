@@ -1,0 +1,121 @@
+"""What makes saves fast keeps their content right: the x264 preset reaches the videos, image
+statistics from a pixel grid match the frames (and no longer overflow), and the render workers start
+on the next queued episode while the current one finishes its save."""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import replace
+
+import numpy as np
+from test_collection import annotation, frame, make_schema
+
+from collection import Recorder
+
+
+def _textured(rng, h: int, w: int) -> np.ndarray:
+    ramp = np.linspace(0, 120, w, dtype=np.float32)[None, :, None]
+    return np.clip(ramp + rng.integers(0, 136, (h, w, 3)), 0, 255).astype(np.uint8)
+
+
+def test_image_stats_are_those_of_the_frames(tmp_path):
+    """stats.json's image mean/std/median match the raw frames, measured on a 3-pixel grid (128x160:
+    stride 3). Before the fix lerobot squared uint8 pixels and every std came out near 0."""
+    schema = replace(make_schema(), image_size=(128, 160))
+    rng = np.random.default_rng(0)
+    frames = [replace(frame(i, schema), images={c: _textured(rng, 128, 160) for c in schema.cameras}) for i in range(6)]
+    with Recorder(tmp_path / "ds", schema) as rec:
+        rec.start_episode("stack the cubes")
+        for f in frames:
+            rec.add_frame(f)
+        rec.save_episode(annotation())
+    stats = json.loads((tmp_path / "ds" / "meta" / "stats.json").read_text())
+    for cam in schema.cameras:
+        pixels = np.stack([f.images[cam] for f in frames]).reshape(-1, 3) / 255.0  # every pixel
+        got = {k: np.asarray(stats[f"observation.images.{cam}"][k]).reshape(3) for k in ("mean", "std", "q50")}
+        np.testing.assert_allclose(got["mean"], pixels.mean(0), atol=0.01)
+        np.testing.assert_allclose(got["std"], pixels.std(0), rtol=0.03)
+        np.testing.assert_allclose(got["q50"], np.median(pixels, 0), atol=0.02)
+
+
+def test_h264_videos_are_written_with_the_fast_preset(tmp_path):
+    from lerobot.datasets import video_utils
+
+    from collection.encoding import X264_PRESET, tune_encoders
+
+    with Recorder(tmp_path / "ds", make_schema()) as rec:
+        rec.start_episode("stack the cubes")
+        for i in range(3):
+            rec.add_frame(frame(i, rec.schema))
+        rec.save_episode(annotation())
+    tune_encoders()  # again: idempotent, the preset is not wrapped twice
+    assert video_utils._get_codec_options("h264", 2, 30, None) == {"g": "2", "crf": "30", "preset": X264_PRESET}
+    assert video_utils._get_codec_options("libsvtav1", 2, 30, None)["preset"] == "12"  # lerobot's own
+    videos = sorted((tmp_path / "ds" / "videos").rglob("*.mp4"))
+    assert len(videos) == 3
+    for path in videos:  # x264 writes its settings into the stream: veryfast is subme=2, medium subme=7
+        assert re.search(rb"subme=(\d+)", path.read_bytes()).group(1) == b"2"
+
+
+class _Stream:
+    def __init__(self, rec, states, log):
+        self.rec, self.states, self.log, self.started = rec, states, log, False
+
+    def start(self):
+        if not self.started:
+            self.started = True
+            self.log.append((int(self.states[0, 2]), self.rec.num_episodes))  # (episode, saved so far)
+        return self
+
+    def __iter__(self):
+        self.start()
+        h, w = self.rec.schema.image_size
+        return iter([{c: np.zeros((h, w, 3), np.uint8) for c in self.rec.schema.cameras} for _ in self.states])
+
+    def close(self):
+        pass
+
+
+class _Renderer:
+    def __init__(self, rec, log):
+        self.rec, self.log = rec, log
+
+    def render_many(self, states):
+        return _Stream(self.rec, states, self.log)
+
+
+def test_the_next_queued_episode_starts_drawing_before_this_save_ends(tmp_path):
+    log: list[tuple[int, int]] = []
+    with Recorder(tmp_path / "ds", make_schema()) as rec:
+        render = _Renderer(rec, log)
+        futures = []
+        for episode in range(3):
+            rec.start_episode("stack the cubes")
+            for i in range(4):
+                rec.add_frame(frame(i, rec.schema, images=False, episode=episode))
+            futures.append(rec.save_episode_async(annotation(), render=render))
+        assert [f.result(timeout=120).index for f in futures] == [0, 1, 2]
+    # episode k+1's frames were sent to the renderer while episode k was still being saved
+    assert log == [(0, 0), (1, 0), (2, 1)]
+
+
+def test_a_render_stream_started_and_abandoned_leaves_the_pool_usable():
+    from collection.render_pool import RenderPool, Scene
+    from sim.env import make_env
+
+    scene = Scene("aloha", "switch_pressing", 0, (24, 32), cameras=("head",))
+    env = make_env("aloha", "switch_pressing", seed=0, image_size=(24, 32))
+    states = []
+    for _ in range(20):
+        env.step(np.zeros(26))
+        states.append(env.physics_state())
+    env.set_physics_state(states[-1])
+    want = env.render("head", 32, 24)
+    env.close()
+    with RenderPool(1) as pool:
+        abandoned = pool.render_many(scene, np.stack(states)).start()
+        abandoned.close()
+        frames = list(pool.render_many(scene, np.stack(states)))
+    assert len(frames) == 20
+    np.testing.assert_array_equal(frames[-1]["head"], want)

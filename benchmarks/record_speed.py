@@ -7,9 +7,14 @@
 2. ``save``: a recorder saving pre-rolled episodes whose images are drawn by a render pool of
    ``--workers`` processes (the studio's background save; ``--nice`` as the studio runs it).
 3. ``demos``: ``record_demos`` end to end with ``--workers`` render processes.
+4. ``--levers``: ``demos`` again in fresh processes, adding one speed-up at a time (lerobot's own
+   settings; + x264 ``veryfast``; + image statistics on a pixel grid; + the next episode's renders
+   started while the previous one seals), ``--rounds`` times in turn, each run right after a bare
+   render of its own (the machine's speed drifts), so each lever's gain is measured in one run.
 
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 python benchmarks/record_speed.py [--size 224] [--frames 90]
-[--episodes 3] [--task color_block_sorting] [--codecs h264,libsvtav1] [--workers N] [--skip-demos]``
+[--episodes 3] [--task color_block_sorting] [--codecs h264,libsvtav1] [--workers N] [--skip-demos]
+[--levers] [--rounds 2]``
 """
 
 from __future__ import annotations
@@ -154,6 +159,47 @@ def bench_demos(task: str, size: int, frames: int, episodes: int, codec: str, wo
     return {"end_to_end": s["frames_per_second"], "frames": s["frames"]}
 
 
+LEVERS = ("lerobot defaults", "+ x264 veryfast", "+ stats on a pixel grid", "+ early next-episode renders")
+
+
+def _demos_with_levers(n: int, a) -> float:
+    """``bench_demos`` in a child process with the first ``n`` levers of :data:`LEVERS` on."""
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import functools, json, sys; sys.argv = sys.argv[:1]\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "import record_speed as rs, collection.encoding as e, collection.recorder as r\n"
+        f"r.tune_encoders = functools.partial(e.tune_encoders, preset={n >= 1}, stats={n >= 2})\n"
+        f"r.Recorder._start_next_drawing = r.Recorder._start_next_drawing if {n >= 3} else (lambda self, s: None)\n"
+        f"print(json.dumps(rs.bench_demos({a.task!r}, {a.size}, {a.frames}, {a.episodes}, 'h264', {a.workers})))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])["end_to_end"]
+
+
+def bench_levers(a) -> None:
+    """Each run's rate over a 2-process bare render measured just before it: this machine's speed
+    drifts by 2x within minutes, so only adjacent figures compare."""
+    ratios: dict[int, list[float]] = {n: [] for n in range(len(LEVERS))}
+    rates: dict[int, list[float]] = {n: [] for n in range(len(LEVERS))}
+    for _ in range(a.rounds):
+        for n in ratios:
+            bare = bare_render_parallel(a.task, a.size, a.frames, a.workers)
+            rates[n].append(_demos_with_levers(n, a))
+            ratios[n].append(rates[n][-1] / bare)
+    base = statistics.median(ratios[0])
+    for n, name in enumerate(LEVERS):
+        med = statistics.median(ratios[n])
+        print(
+            f"demos, {name:30s}: median {med:.2f} of the bare render just before it, {med / base:.2f}x "
+            f"lerobot's settings  (frames/s: {', '.join(f'{r:.1f}' for r in rates[n])}; "
+            f"ratios: {', '.join(f'{r:.2f}' for r in ratios[n])})"
+        )
+
+
 def main() -> None:
     from collection.render_pool import default_workers
 
@@ -166,12 +212,20 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=default_workers(), help="render processes (default: all cores)")
     p.add_argument("--nice", type=int, default=15, help="render workers' nice value in the save benchmark")
     p.add_argument("--skip-demos", action="store_true")
+    p.add_argument("--levers", action="store_true", help="only measure each speed-up of demos (section 4)")
+    p.add_argument("--rounds", type=int, default=2, help="rounds of --levers")
     a = p.parse_args()
     codecs = a.codecs.split(",")
+    from collection.encoding import STATS_SIDE, X264_PRESET
+
     print(
         f"# {a.episodes} episodes x {a.frames} frames, 3 cameras at {a.size}x{a.size}, "
-        f"{default_workers()} usable CPUs, {a.workers} render workers"
+        f"{default_workers()} usable CPUs, {a.workers} render workers; "
+        f"x264 preset {X264_PRESET}, image stats on a grid of <= {STATS_SIDE} px a side"
     )
+    if a.levers:  # on its own: it measures its own bare renders
+        bench_levers(a)
+        return
     bare1 = bare_render(a.task, a.size, a.frames)
     bare_n = bare_render_parallel(a.task, a.size, a.frames, a.workers)
     print(

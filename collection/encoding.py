@@ -84,14 +84,16 @@ def _with_preset(get_options):
     return options
 
 
-def tune_encoders() -> None:
+def tune_encoders(preset: bool = True, stats: bool = True) -> None:
     """Point lerobot's encoder threads at :data:`X264_PRESET` and :func:`stats_pixels`; idempotent.
 
     Both are module attributes lerobot looks up each time a video starts, so this must run before
-    a recorder's first frame (``Recorder`` calls it on open).
+    a recorder's first frame (``Recorder`` calls it on open). The switches exist for
+    ``benchmarks/record_speed.py --levers``, which measures what each one buys.
     """
     from lerobot.datasets import compute_stats, video_utils
 
-    if not getattr(video_utils._get_codec_options, "wall_tuned", False):
+    if preset and not getattr(video_utils._get_codec_options, "wall_tuned", False):
         video_utils._get_codec_options = _with_preset(video_utils._get_codec_options)
-    compute_stats.auto_downsample_height_width = stats_pixels
+    if stats:
+        compute_stats.auto_downsample_height_width = stats_pixels

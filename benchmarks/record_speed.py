@@ -9,7 +9,8 @@
 3. ``demos``: ``record_demos`` end to end with ``--workers`` render processes.
 4. ``--levers``: ``demos`` again in fresh processes, adding one speed-up at a time (lerobot's own
    settings; + x264 ``veryfast``; + image statistics on a pixel grid; + the next episode's renders
-   started while the previous one seals), ``--rounds`` times in turn, each run right after a bare
+   started while the previous one seals; + sealing reloads only the newest episode-metadata file),
+   ``--rounds`` times in turn, each run right after a bare
    render of its own (the machine's speed drifts), so each lever's gain is measured in one run.
 
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 python benchmarks/record_speed.py [--size 224] [--frames 90]
@@ -159,7 +160,13 @@ def bench_demos(task: str, size: int, frames: int, episodes: int, codec: str, wo
     return {"end_to_end": s["frames_per_second"], "frames": s["frames"]}
 
 
-LEVERS = ("lerobot defaults", "+ x264 veryfast", "+ stats on a pixel grid", "+ early next-episode renders")
+LEVERS = (
+    "lerobot defaults",
+    "+ x264 veryfast",
+    "+ stats on a pixel grid",
+    "+ early next-episode renders",
+    "+ seal reloads one metadata file",
+)
 
 
 def _demos_with_levers(n: int, a) -> float:
@@ -174,6 +181,8 @@ def _demos_with_levers(n: int, a) -> float:
         "import record_speed as rs, collection.encoding as e, collection.recorder as r\n"
         f"r.tune_encoders = functools.partial(e.tune_encoders, preset={n >= 1}, stats={n >= 2})\n"
         f"r.Recorder._start_next_drawing = r.Recorder._start_next_drawing if {n >= 3} else (lambda self, s: None)\n"
+        "from lerobot.datasets.utils import load_episodes\n"
+        f"r._last_episodes_file = r._last_episodes_file if {n >= 4} else load_episodes\n"
         f"print(json.dumps(rs.bench_demos({a.task!r}, {a.size}, {a.frames}, {a.episodes}, 'h264', {a.workers})))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout

@@ -620,19 +620,34 @@ def _seal(ds) -> None:
     lerobot keeps its parquet writers open across episodes and writes their footers only in
     ``finalize()``; a kill before that leaves every episode of the open file unreadable. After
     ``finalize()`` we put the object in the state ``LeRobotDataset(repo_id, root)`` starts a
-    resumed recording from (no latest episode, episode index reloaded), so the next episode opens
+    resumed recording from (no latest episode, episode metadata reloaded), so the next episode opens
     new data, episode-metadata and video files instead of overwriting or re-muxing these ones.
     Reloading the whole dataset instead would copy all frames into the ``datasets`` cache on every
     episode.
     """
-    from lerobot.datasets.utils import load_episodes
-
     ds.finalize()
     old = ds.meta.episodes
     ds.latest_episode = None
     ds.meta.latest_episode = None
-    ds.meta.episodes = load_episodes(ds.root)
+    ds.meta.episodes = _last_episodes_file(ds.root)
     _drop_cache(old, ds.meta.episodes)
+
+
+def _last_episodes_file(root: Path):
+    """The episode metadata of the newest ``meta/episodes`` file, which holds the episode just sealed.
+
+    Where a resumed recording starts from, lerobot's writer reads only the last episode's row (its
+    file indices and end frame), and this object is only ever written through. lerobot's
+    ``load_episodes`` reads every file, one per sealed episode, into a new ``datasets`` cache: that
+    grows with the dataset (0.5 s at 5 episodes, 1.2 s at 50) on every save.
+    """
+    import datasets
+    from lerobot.datasets.utils import DEFAULT_EPISODES_PATH
+
+    folder = root / Path(DEFAULT_EPISODES_PATH).parent.parent
+    last = sorted(folder.glob("*/*.parquet"))[-1]
+    episodes = datasets.Dataset.from_parquet(str(last))
+    return episodes.select_columns([k for k in episodes.features if not k.startswith("stats/")])
 
 
 def _drop_cache(old, new) -> None:

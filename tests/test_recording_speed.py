@@ -119,3 +119,26 @@ def test_a_render_stream_started_and_abandoned_leaves_the_pool_usable():
         frames = list(pool.render_many(scene, np.stack(states)))
     assert len(frames) == 20
     np.testing.assert_array_equal(frames[-1]["head"], want)
+
+
+def test_episodes_appended_after_a_seal_get_the_right_indices(tmp_path):
+    """After each save the writer keeps only the newest episode-metadata file; what it appends next
+    must still continue the frame index and open new files (checked through lerobot's own reader)."""
+    from test_collection import load, record
+
+    lengths = [3, 5, 4, 2]
+    with Recorder(tmp_path / "ds", make_schema()) as rec:
+        for episode, n in enumerate(lengths):
+            assert record(rec, n, episode=episode).index == episode
+        assert len(rec._ds.meta.episodes) == 1 and rec._ds.meta.episodes[-1]["episode_index"] == 3
+    with Recorder(tmp_path / "ds", make_schema()) as rec:  # and after a reopen
+        record(rec, 6, episode=4)
+    lengths.append(6)
+    ds = load(tmp_path / "ds")
+    eps = ds.meta.episodes
+    ends = np.cumsum(lengths).tolist()
+    assert eps["dataset_from_index"] == [0] + ends[:-1] and eps["dataset_to_index"] == ends
+    assert len({(c, f) for c, f in zip(eps["data/chunk_index"], eps["data/file_index"], strict=True)}) == 5
+    for episode, start in enumerate([0] + ends[:-1]):
+        assert ds[start]["episode_index"].item() == episode
+        assert ds[start]["physics_state"][2].item() == episode

@@ -8,7 +8,7 @@
    ``--workers`` processes (the studio's background save; ``--nice`` as the studio runs it).
 3. ``demos``: ``record_demos`` end to end with ``--workers`` render processes.
 4. ``--levers``: ``demos`` again in fresh processes, adding one speed-up at a time (lerobot's own
-   settings; + x264 ``veryfast``; + image statistics on a pixel grid; + the next episode's renders
+   settings; + image statistics on a pixel grid; + the next episode's renders
    started while the previous one seals; + sealing reloads only the newest episode-metadata file),
    ``--rounds`` times in turn, each run right after a bare
    render of its own (the machine's speed drifts), so each lever's gain is measured in one run.
@@ -162,7 +162,6 @@ def bench_demos(task: str, size: int, frames: int, episodes: int, codec: str, wo
 
 LEVERS = (
     "lerobot defaults",
-    "+ x264 veryfast",
     "+ stats on a pixel grid",
     "+ early next-episode renders",
     "+ seal reloads one metadata file",
@@ -179,10 +178,10 @@ def _demos_with_levers(n: int, a) -> float:
         "import functools, json, sys; sys.argv = sys.argv[:1]\n"
         f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
         "import record_speed as rs, collection.encoding as e, collection.recorder as r\n"
-        f"r.tune_encoders = functools.partial(e.tune_encoders, preset={n >= 1}, stats={n >= 2})\n"
-        f"r.Recorder._start_next_drawing = r.Recorder._start_next_drawing if {n >= 3} else (lambda self, s: None)\n"
+        f"r.tune_encoders = functools.partial(e.tune_encoders, stats={n >= 1})\n"
+        f"r.Recorder._start_next_drawing = r.Recorder._start_next_drawing if {n >= 2} else (lambda self, s: None)\n"
         "from lerobot.datasets.utils import load_episodes\n"
-        f"r._last_episodes_file = r._last_episodes_file if {n >= 4} else load_episodes\n"
+        f"r._last_episodes_file = r._last_episodes_file if {n >= 3} else load_episodes\n"
         f"print(json.dumps(rs.bench_demos({a.task!r}, {a.size}, {a.frames}, {a.episodes}, 'h264', {a.workers})))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
@@ -225,12 +224,12 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=2, help="rounds of --levers")
     a = p.parse_args()
     codecs = a.codecs.split(",")
-    from collection.encoding import STATS_SIDE, X264_PRESET
+    from collection.encoding import STATS_SIDE
 
     print(
         f"# {a.episodes} episodes x {a.frames} frames, 3 cameras at {a.size}x{a.size}, "
         f"{default_workers()} usable CPUs, {a.workers} render workers; "
-        f"x264 preset {X264_PRESET}, image stats on a grid of <= {STATS_SIDE} px a side"
+        f"image stats on a grid of <= {STATS_SIDE} px a side"
     )
     if a.levers:  # on its own: it measures its own bare renders
         bench_levers(a)

@@ -5,18 +5,19 @@ thread per camera, with its own settings (keyframe every 2 frames, CRF 30, yuv42
 offered decode through torchcodec, lerobot's video backend; H.264 is the default here because it
 keeps up with rendering on a CPU-only machine.
 
-:func:`tune_encoders` sets two things lerobot 0.4.4 does not expose, both measured on one CPU core
-for a 224² camera (``benchmarks/record_speed.py``):
+:func:`tune_encoders` changes what feeds each frame's running image statistics, which lerobot 0.4.4
+does not expose. Every encoder thread updates quantile histograms with all of a frame's pixels, and
+``np.histogram`` sorts them: ~10 ms a frame per 224² camera on one CPU core, more than encoding
+itself (``benchmarks/record_speed.py --levers``: demos end to end went from ~0.5 to ~0.7 of the bare render). The
+statistics now see every ``stride``-th pixel in each direction (at most ``STATS_SIDE`` a side;
+lerobot itself subsamples images of 300 px and more), as float32. The cast also fixes lerobot's
+own bug (huggingface/lerobot#3682, fixed upstream after 0.4.4): squaring uint8 pixels overflowed,
+so every image ``std`` in ``stats.json`` came out near 0 and a LeRobot policy normalising its
+cameras by it divided by ~0.
 
-- libx264's speed preset. lerobot passes none, so x264 runs its ``medium`` preset (~4.3 ms a
-  frame); ``veryfast`` takes ~1.7 ms at the same CRF.
-- The pixels that feed each frame's running image statistics. Every encoder thread updates
-  quantile histograms with all of a frame's pixels, and ``np.histogram`` sorts them: ~10 ms a
-  frame per camera, more than encoding itself. The statistics now see every ``stride``-th pixel in
-  each direction (at most ``STATS_SIDE`` a side; lerobot itself subsamples images of 300 px and
-  more), as float32. The cast also fixes lerobot's own bug (huggingface/lerobot#3682, fixed
-  upstream after 0.4.4): squaring uint8 pixels overflowed, so every image ``std`` in
-  ``stats.json`` came out near 0 and a LeRobot policy normalising its cameras by it divided by ~0.
+libx264's speed preset stays lerobot's (none, so ``medium``): ``veryfast`` took 0.92 against
+1.37 ms a frame on rendered 224² frames, lost 0.4 dB PSNR at the same size, and changed demos
+end to end by 0.99x.
 
 Encoders log on their own: libx264 prints a block of statistics when each video closes, SVT-AV1
 its whole configuration when each opens. :func:`quiet_encoders` keeps errors only, so a recording
@@ -35,7 +36,6 @@ DEFAULT_CODEC = "h264"
 # What lerobot's writer accepts and torchcodec decodes (hardware encoders are not offered: they
 # depend on the machine, and "auto" would make the codec of a dataset depend on where it was made).
 CODECS = ("h264", "hevc", "libsvtav1")
-X264_PRESET = "veryfast"  # libx264 / libx265 speed preset (lerobot's writer sets none: "medium")
 STATS_SIDE = 64  # image statistics sample at most about this many pixels a side
 
 
@@ -73,27 +73,14 @@ def stats_pixels(img: np.ndarray, target_size: int = 150, max_size_threshold: in
     return np.asarray(img[:, ::stride, ::stride], dtype=np.float32)
 
 
-def _with_preset(get_options):
-    def options(vcodec, g=2, crf=30, preset=None):
-        out = get_options(vcodec, g, crf, preset)
-        if vcodec in ("h264", "hevc"):
-            out.setdefault("preset", X264_PRESET)
-        return out
+def tune_encoders(stats: bool = True) -> None:
+    """Point lerobot's image statistics at :func:`stats_pixels`; idempotent.
 
-    options.wall_tuned = True
-    return options
-
-
-def tune_encoders(preset: bool = True, stats: bool = True) -> None:
-    """Point lerobot's encoder threads at :data:`X264_PRESET` and :func:`stats_pixels`; idempotent.
-
-    Both are module attributes lerobot looks up each time a video starts, so this must run before
-    a recorder's first frame (``Recorder`` calls it on open). The switches exist for
-    ``benchmarks/record_speed.py --levers``, which measures what each one buys.
+    It is a module attribute lerobot looks up each time a video starts, so this must run before a
+    recorder's first frame (``Recorder`` calls it on open). ``stats=False`` exists for
+    ``benchmarks/record_speed.py --levers``, which measures what it buys.
     """
-    from lerobot.datasets import compute_stats, video_utils
+    from lerobot.datasets import compute_stats
 
-    if preset and not getattr(video_utils._get_codec_options, "wall_tuned", False):
-        video_utils._get_codec_options = _with_preset(video_utils._get_codec_options)
     if stats:
         compute_stats.auto_downsample_height_width = stats_pixels

@@ -1,11 +1,11 @@
-"""What makes saves fast keeps their content right: the x264 preset reaches the videos, image
-statistics from a pixel grid match the frames (and no longer overflow), and the render workers start
-on the next queued episode while the current one finishes its save."""
+"""What makes saves fast keeps their content right: image statistics from a pixel grid match the
+frames (and no longer overflow), the render workers start on the next queued episode while the
+current one finishes its save, and episodes sealed against a one-file metadata reload still get
+the right indices."""
 
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import replace
 
 import numpy as np
@@ -37,25 +37,6 @@ def test_image_stats_are_those_of_the_frames(tmp_path):
         np.testing.assert_allclose(got["mean"], pixels.mean(0), atol=0.01)
         np.testing.assert_allclose(got["std"], pixels.std(0), rtol=0.03)
         np.testing.assert_allclose(got["q50"], np.median(pixels, 0), atol=0.02)
-
-
-def test_h264_videos_are_written_with_the_fast_preset(tmp_path):
-    from lerobot.datasets import video_utils
-
-    from collection.encoding import X264_PRESET, tune_encoders
-
-    with Recorder(tmp_path / "ds", make_schema()) as rec:
-        rec.start_episode("stack the cubes")
-        for i in range(3):
-            rec.add_frame(frame(i, rec.schema))
-        rec.save_episode(annotation())
-    tune_encoders()  # again: idempotent, the preset is not wrapped twice
-    assert video_utils._get_codec_options("h264", 2, 30, None) == {"g": "2", "crf": "30", "preset": X264_PRESET}
-    assert video_utils._get_codec_options("libsvtav1", 2, 30, None)["preset"] == "12"  # lerobot's own
-    videos = sorted((tmp_path / "ds" / "videos").rglob("*.mp4"))
-    assert len(videos) == 3
-    for path in videos:  # x264 writes its settings into the stream: veryfast is subme=2, medium subme=7
-        assert re.search(rb"subme=(\d+)", path.read_bytes()).group(1) == b"2"
 
 
 class _Stream:

@@ -23,9 +23,10 @@ caller can record the next episode while the previous one encodes. The ``render`
 save runs on that worker thread; one with a ``render_many(states)`` method (e.g.
 ``collection.render_pool.PooledRenderer``) is given all of an episode's missing frames at once, so
 it can draw them in parallel; the next queued save's stream is started as soon as the current one
-has fed its last frame, so the workers draw through the ~3 s its metadata and sealing take. Videos are encoded while frames are added (lerobot's
-``streaming_encoding``: no PNG round trip), one encoder thread per camera; ``progress()`` reports
-each queued save's frames done, for progress bars and ETAs.
+has fed its last frame, so the workers draw through the ~3 s its metadata and sealing take. Videos
+are encoded while frames are added (lerobot's ``streaming_encoding``: no PNG round trip), one
+encoder thread per camera; ``progress()`` reports each queued save's frames done, for progress
+bars and ETAs.
 """
 
 from __future__ import annotations

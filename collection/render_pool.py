@@ -135,17 +135,19 @@ class RenderStream:
         self._started = False
 
     def start(self) -> RenderStream:
-        if not self._started:
+        if not self._started:  # marked only once sent, so a failed start is tried again
+            while len(self._inflight) < self.pool.workers * AHEAD and self._submit_next():
+                pass
             self._started = True
-            for _ in range(self.pool.workers * AHEAD):
-                self._submit_next()
         return self
 
-    def _submit_next(self) -> None:
+    def _submit_next(self) -> bool:
         start = next(self._starts, None)
-        if start is not None:
-            chunk = self.states[start : start + CHUNK]
-            self._inflight.append(self.pool._pool().submit(_render_chunk, self.scene, chunk))
+        if start is None:
+            return False
+        chunk = self.states[start : start + CHUNK]
+        self._inflight.append(self.pool._pool().submit(_render_chunk, self.scene, chunk))
+        return True
 
     def __iter__(self) -> Iterator[dict[str, np.ndarray]]:
         return self

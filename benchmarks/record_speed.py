@@ -175,13 +175,13 @@ def _demos_with_levers(n: int, a) -> float:
     import sys
 
     code = (
-        "import functools, json, sys; sys.argv = sys.argv[:1]\n"
+        "import json, sys; sys.argv = sys.argv[:1]\n"
         f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
-        "import record_speed as rs, collection.encoding as e, collection.recorder as r\n"
-        f"r.tune_encoders = functools.partial(e.tune_encoders, stats={n >= 1})\n"
+        "import record_speed as rs, collection.recorder as r\n"
+        f"r.tune_encoders = r.tune_encoders if {n >= 1} else (lambda: None)\n"
         f"r.Recorder._start_next_drawing = r.Recorder._start_next_drawing if {n >= 2} else (lambda self, s: None)\n"
         "from lerobot.datasets.utils import load_episodes\n"
-        f"r._last_episodes_file = r._last_episodes_file if {n >= 3} else load_episodes\n"
+        f"r._episodes_file_of = r._episodes_file_of if {n >= 3} else (lambda root, latest: load_episodes(root))\n"
         f"print(json.dumps(rs.bench_demos({a.task!r}, {a.size}, {a.frames}, {a.episodes}, 'h264', {a.workers})))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout

@@ -169,8 +169,6 @@ def record_demos(
                         f"progress {row['progress']:.0f}%, saved in {saved.seconds:.1f} s"
                     )
                 row.update(saved=saved)
-            for fut in resumed:
-                fut.result()
     finally:
         bar.close()
         env.close()

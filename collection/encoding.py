@@ -73,14 +73,12 @@ def stats_pixels(img: np.ndarray, target_size: int = 150, max_size_threshold: in
     return np.asarray(img[:, ::stride, ::stride], dtype=np.float32)
 
 
-def tune_encoders(stats: bool = True) -> None:
+def tune_encoders() -> None:
     """Point lerobot's image statistics at :func:`stats_pixels`; idempotent.
 
     It is a module attribute lerobot looks up each time a video starts, so this must run before a
-    recorder's first frame (``Recorder`` calls it on open). ``stats=False`` exists for
-    ``benchmarks/record_speed.py --levers``, which measures what it buys.
+    recorder's first frame (``Recorder`` calls it on open).
     """
     from lerobot.datasets import compute_stats
 
-    if stats:
-        compute_stats.auto_downsample_height_width = stats_pixels
+    compute_stats.auto_downsample_height_width = stats_pixels

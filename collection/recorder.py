@@ -628,14 +628,14 @@ def _seal(ds) -> None:
     """
     ds.finalize()
     old = ds.meta.episodes
+    ds.meta.episodes = _episodes_file_of(ds.root, ds.meta.latest_episode)
     ds.latest_episode = None
     ds.meta.latest_episode = None
-    ds.meta.episodes = _last_episodes_file(ds.root)
     _drop_cache(old, ds.meta.episodes)
 
 
-def _last_episodes_file(root: Path):
-    """The episode metadata of the newest ``meta/episodes`` file, which holds the episode just sealed.
+def _episodes_file_of(root: Path, latest: dict):
+    """The episode metadata of the ``meta/episodes`` file that holds ``latest``, the episode just sealed.
 
     Where a resumed recording starts from, lerobot's writer reads only the last episode's row (its
     file indices and end frame), and this object is only ever written through. lerobot's
@@ -645,9 +645,10 @@ def _last_episodes_file(root: Path):
     import datasets
     from lerobot.datasets.utils import DEFAULT_EPISODES_PATH
 
-    folder = root / Path(DEFAULT_EPISODES_PATH).parent.parent
-    last = sorted(folder.glob("*/*.parquet"))[-1]
-    episodes = datasets.Dataset.from_parquet(str(last))
+    path = DEFAULT_EPISODES_PATH.format(
+        chunk_index=latest["meta/episodes/chunk_index"][0], file_index=latest["meta/episodes/file_index"][0]
+    )
+    episodes = datasets.Dataset.from_parquet(str(root / path))
     return episodes.select_columns([k for k in episodes.features if not k.startswith("stats/")])
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import contextlib
 import multiprocessing
 import os
 import threading
@@ -136,10 +137,21 @@ class RenderStream:
 
     def start(self) -> RenderStream:
         if not self._started:  # marked only once sent, so a failed start is tried again
-            while len(self._inflight) < self.pool.workers * AHEAD and self._submit_next():
-                pass
+            with self._pool_errors():
+                while len(self._inflight) < self.pool.workers * AHEAD and self._submit_next():
+                    pass
             self._started = True
         return self
+
+    @contextlib.contextmanager
+    def _pool_errors(self):
+        """A dead worker breaks the whole pool, on submit as on result: reset it and say so."""
+        try:
+            yield
+        except concurrent.futures.process.BrokenProcessPool as e:
+            self.close()
+            self.pool._reset()
+            raise CollectionError(f"a render worker died ({e}); the pool restarts on the next save") from e
 
     def _submit_next(self) -> bool:
         start = next(self._starts, None)
@@ -157,13 +169,9 @@ class RenderStream:
         if not self._ready:
             if not self._inflight:
                 raise StopIteration
-            try:
+            with self._pool_errors():
                 chunk = self._inflight.popleft().result()
-            except concurrent.futures.process.BrokenProcessPool as e:
-                self.close()
-                self.pool._reset()
-                raise CollectionError(f"a render worker died ({e}); the pool restarts on the next save") from e
-            self._submit_next()
+                self._submit_next()
             self._ready.extend(chunk)
         return self._ready.popleft()
 

@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/learn_loop.py --task switch_pressing --episodes 50             # Wall-OSS cpu preset
     .venv/bin/python benchmarks/learn_loop.py --task switch_pressing --episodes 50 --policy wall act
+    .venv/bin/python benchmarks/learn_loop.py --task pot_lid_covering --episodes 50 --image-size 112 \
+        --preset cpu84 --steps 3600 --minutes 44 --eval-every 11                            # pick-and-place
     .venv/bin/python benchmarks/learn_loop.py --smoke                                       # seconds: CI's version
 
 Demos use layout seeds ``1000 + i``; evaluation uses seeds ``0 .. eval_episodes - 1``, never seen in
@@ -302,7 +304,9 @@ def main() -> None:
     ap.add_argument("--eval-episodes", type=int, default=20, help="held-out layouts (seeds 0..N-1)")
     ap.add_argument("--eval-steps", type=int, default=None, help="control ticks per rollout (default: the task's)")
     ap.add_argument("--latency", type=float, default=0.1, help="fixed policy latency of the virtual clock [s]")
-    ap.add_argument("--horizon", type=int, default=None, help="chunk rows kept before re-planning (default 1 s)")
+    ap.add_argument(
+        "--horizon", type=int, default=None, help="chunk rows kept before re-planning (default: the checkpoint's)"
+    )
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--root", default=None, help="work folder (default: a temporary one); keeps demos for reuse")
     ap.add_argument("--json", default=None)

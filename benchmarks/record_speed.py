@@ -9,7 +9,8 @@
 3. ``demos``: ``record_demos`` end to end with ``--workers`` render processes.
 4. ``--levers``: ``demos`` again in fresh processes, adding one speed-up at a time (lerobot's own
    settings; + image statistics on a pixel grid; + the next episode's renders
-   started while the previous one seals; + sealing reloads only the newest episode-metadata file),
+   started while the previous one seals; + sealing reloads only the newest episode-metadata file;
+   + lerobot's per-save image embedding skipped for tables with no image column),
    ``--rounds`` times in turn, each run right after a bare
    render of its own (the machine's speed drifts), so each lever's gain is measured in one run.
 
@@ -165,6 +166,7 @@ LEVERS = (
     "+ stats on a pixel grid",
     "+ early next-episode renders",
     "+ seal reloads one metadata file",
+    "+ no image embedding of video-only tables",
 )
 
 
@@ -177,8 +179,12 @@ def _demos_with_levers(n: int, a) -> float:
     code = (
         "import json, sys; sys.argv = sys.argv[:1]\n"
         f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
-        "import record_speed as rs, collection.recorder as r\n"
-        f"r.tune_encoders = r.tune_encoders if {n >= 1} else (lambda: None)\n"
+        "import record_speed as rs, collection.recorder as r, collection.encoding as enc\n"
+        "from lerobot.datasets import lerobot_dataset as ld, utils as lu\n"
+        "def tune():\n"
+        "    enc.tune_encoders()\n"
+        f"    ld.embed_images = ld.embed_images if {n >= 4} else lu.embed_images\n"
+        f"r.tune_encoders = tune if {n >= 1} else (lambda: None)\n"
         f"r.Recorder._start_next_drawing = r.Recorder._start_next_drawing if {n >= 2} else (lambda self, s: None)\n"
         "from lerobot.datasets.utils import load_episodes\n"
         f"r._episodes_file_of = r._episodes_file_of if {n >= 3} else (lambda root, latest: load_episodes(root))\n"

@@ -5,8 +5,8 @@ thread per camera, with its own settings (keyframe every 2 frames, CRF 30, yuv42
 offered decode through torchcodec, lerobot's video backend; H.264 is the default here because it
 keeps up with rendering on a CPU-only machine.
 
-:func:`tune_encoders` changes what feeds each frame's running image statistics, which lerobot 0.4.4
-does not expose. Every encoder thread updates quantile histograms with all of a frame's pixels, and
+:func:`tune_encoders` changes two things lerobot 0.4.4 does not expose: what feeds each frame's
+running image statistics, and the per-save embedding of image bytes that video-only tables skip. Every encoder thread updates quantile histograms with all of a frame's pixels, and
 ``np.histogram`` sorts them: ~10 ms a frame per 224² camera on one CPU core, more than encoding
 itself (``benchmarks/record_speed.py --levers``: demos end to end went from ~0.5 to ~0.7 of the bare render). The
 statistics now see every ``stride``-th pixel in each direction (at most ``STATS_SIDE`` a side;
@@ -79,6 +79,21 @@ def tune_encoders() -> None:
     It is a module attribute lerobot looks up each time a video starts, so this must run before a
     recorder's first frame (``Recorder`` calls it on open).
     """
-    from lerobot.datasets import compute_stats
+    from lerobot.datasets import compute_stats, lerobot_dataset
 
     compute_stats.auto_downsample_height_width = stats_pixels
+    lerobot_dataset.embed_images = embed_images_if_any
+
+
+def embed_images_if_any(dataset):
+    """lerobot's ``embed_images``, which a table with no image column does not need.
+
+    ``save_episode`` calls it on every episode; it maps row by row over the whole table to embed
+    image bytes, ~0.6 s for a 150-frame episode whose cameras are all videos, and changes nothing.
+    """
+    from datasets.features.features import require_storage_embed
+    from lerobot.datasets.utils import embed_images
+
+    if any(require_storage_embed(feature) for feature in dataset.features.values()):
+        return embed_images(dataset)
+    return dataset

@@ -277,16 +277,22 @@ register_preset(
 # batch-16 step on one core, reached 67% held-out progress after 2,500 steps; a 3-layer variant 59%
 # after 3,200 and a 4-layer 256-wide one costs 6.5x per step. The vocabulary stays Qwen's: its
 # embedding is frozen by the from-scratch recipe, and the action-token CE never touches its rows.
-register_preset(
-    WallOSSConfig(
-        name="cpu",
-        vision=VisionConfig(
-            depth=2, hidden_size=64, intermediate_size=128, num_heads=2, fullatt_block_indexes=(1,), out_hidden_size=128
-        ),
-        text=TextConfig(
-            hidden_size=128, num_layers=2, num_heads=4, num_kv_heads=2, intermediate_size=256, mrope_section=(4, 6, 6)
-        ),
-        action=ActionExpertConfig(hidden_size=64, intermediate_size=128, horizon=32),
-        sequence=SequenceConfig(image_longest_side=56),
-    )
+CPU = WallOSSConfig(
+    name="cpu",
+    vision=VisionConfig(
+        depth=2, hidden_size=64, intermediate_size=128, num_heads=2, fullatt_block_indexes=(1,), out_hidden_size=128
+    ),
+    text=TextConfig(
+        hidden_size=128, num_layers=2, num_heads=4, num_kv_heads=2, intermediate_size=256, mrope_section=(4, 6, 6)
+    ),
+    action=ActionExpertConfig(hidden_size=64, intermediate_size=128, horizon=32),
+    sequence=SequenceConfig(image_longest_side=56),
 )
+register_preset(CPU)
+
+# The same model on 84 px views (9 tokens each; record at 112 px). Halfway through two pot_lid_covering
+# learn loops run side by side it led (32% after 1,600 of 3,200 steps, 112 px views 25.5% after 1,300
+# of 2,600, the 56 px preset 11.5-19% at the same share of its schedules), and its full 3,600-step run
+# scored 43.0% / 40.5% on two sets of 20 held-out layouts, where the 56 px preset's 4,400-step run
+# scored 39.0% / 52.0%: not better at the end, within the layouts' spread. A step costs ~1.2x.
+register_preset(CPU.replace(name="cpu84", sequence=SequenceConfig(image_longest_side=84)))

@@ -42,6 +42,9 @@ class Sample:
     dof_mask: np.ndarray  # (A,)
 
 
+TEXT_CACHE_SIZE = 4096  # distinct prompt pieces whose token ids a builder keeps
+
+
 class _Tokens:
     """Accumulates ids, types, labels and M-RoPE positions while a sequence is written."""
 
@@ -97,6 +100,7 @@ class SequenceBuilder:
         default); its special-token ids must be ``config.tokens``."""
         self.config = config
         self.tokenizer = resolve_text_tokenizer(tokenizer, config.tokens)
+        self._text_ids: dict[str, tuple[int, ...]] = {}
         seq, vis = config.sequence, config.vision
         self.image_processor = Qwen2VLImageProcessor(
             min_pixels=seq.min_pixels,
@@ -112,24 +116,29 @@ class SequenceBuilder:
         return cls(model.config, model_text_tokenizer(model))
 
     # ------------------------------------------------------------------ pieces
-    def _text(self, text: str) -> list[int]:
-        return self.tokenizer(text, add_special_tokens=False)["input_ids"]
+    def _text(self, text: str, cache: bool = True) -> list[int]:
+        # The prompt's fixed pieces (headers, camera labels, instructions) repeat in every sample, and
+        # a tokenizer call costs ~0.3 ms; proprioception strings do not repeat, so they skip the cache.
+        ids = self._text_ids.get(text) if cache else None
+        if ids is None:
+            ids = tuple(self.tokenizer(text, add_special_tokens=False)["input_ids"])
+            if cache and len(self._text_ids) < TEXT_CACHE_SIZE:
+                self._text_ids[text] = ids
+        return list(ids)
 
     def _images(self, out: _Tokens, images: Mapping[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
         tok, merge = self.config.tokens, self.config.vision.spatial_merge_size
-        pixels, grids = [], []
-        for i, (camera, image) in enumerate(images.items()):
-            resized = resize_longest_side(np.asarray(image), self.config.sequence.image_longest_side)
-            processed = self.image_processor(images=[resized], return_tensors="pt")
-            grid = processed["image_grid_thw"][0]
+        if not images:
+            return torch.zeros(0, self.config.vision.patch_dim), torch.zeros(0, 3, dtype=torch.long)
+        side = self.config.sequence.image_longest_side
+        resized = [resize_longest_side(np.asarray(image), side) for image in images.values()]
+        processed = self.image_processor(images=resized, return_tensors="pt")  # one call: its overhead is per call
+        grids = processed["image_grid_thw"].long()  # (I, 3)
+        for i, (camera, grid) in enumerate(zip(images, grids, strict=True)):
             out.add(self._text(f"{' ' if i else ''}{camera}: ") + [tok.vision_start])
             out.add_image(tok.image_pad, int(grid[1]) // merge, int(grid[2]) // merge)
             out.add([tok.vision_end])
-            pixels.append(processed["pixel_values"])
-            grids.append(grid)
-        if not pixels:
-            return torch.zeros(0, self.config.vision.patch_dim), torch.zeros(0, 3, dtype=torch.long)
-        return torch.cat(pixels), torch.stack(grids).long()
+        return processed["pixel_values"], grids
 
     def _proprio(self, state: np.ndarray | None, train: bool, rng: np.random.Generator) -> str:
         seq = self.config.sequence
@@ -174,7 +183,7 @@ class SequenceBuilder:
         out.add(self._text(f" Instruction: {instruction} Proprioception: "))
         proprio = self._proprio(state, train, rng)
         if proprio:
-            out.add(self._text(proprio), TokenType.PROPRIO)
+            out.add(self._text(proprio, cache=False), TokenType.PROPRIO)
         self._assistant(out)
         flow_position = out.next_pos  # the flow block continues here, skipping discrete tokens
         if action_codes is not None:

@@ -30,7 +30,7 @@ def test_model_info_counts_on_meta_device(capsys):
 @pytest.mark.parametrize(
     "argv, needle",
     [
-        (["model-info", "--preset", "nope"], "presets: cpu, debug, wall-oss-0.5"),
+        (["model-info", "--preset", "nope"], "presets: cpu, cpu84, debug, wall-oss-0.5"),
         (["demos", "--task", "nope", "--root", "unused"], "valid tasks:"),
         (["demos", "--task", "seq_button_press", "--robot", "aloha", "--root", "unused"], "it supports: mobile_aloha"),
         (["demos", "--suite", "everything", "--root", "unused"], "valid suites: zero-shot, finetune-19"),

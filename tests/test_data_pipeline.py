@@ -448,3 +448,33 @@ def test_bad_mappings_name_the_problem(foreign):
         )
     with pytest.raises(PolicyError, match="valid"):
         SourceMapping.from_json({**FOREIGN_MAPPING, "colour": 1})
+
+
+def test_a_batch_of_draws_builds_what_each_draw_builds_alone(training_set, config):
+    """BatchStream's path (:meth:`WallDataset.samples`, the action codes encoded in one call) gives the
+    samples that :meth:`WallDataset.sample` gives draw by draw, multimodal draws included."""
+    from policy.tokenizer import make_action_tokenizer
+
+    state_dim = training_set.sources[0].state(0).shape[1]
+    rvq = make_action_tokenizer("rvq", preset="tiny", horizon=FPS, state_dim=state_dim)
+    config = config.with_action_tokenizer(rvq)
+    bridge = BridgeGenerator(config)
+    data = WallDataset(training_set, SequenceBuilder(config), tokenizer=rvq, bridge=bridge, tokenizer_state=True)
+    mm = [p for p in range(400) if data.kind(data.draw_rng(0, p)) == "multimodal"][:2]
+    positions = [0, 1, 2, *mm, 3, 4, 5]
+    frames = [(i % 2, (3 * i) % 7) for i in range(len(positions))]  # episode 1 has 7 frames
+    calls = []
+    encode = rvq.encode
+    rvq.encode = lambda *a, **k: calls.append(a[0].shape[0]) or encode(*a, **k)
+    try:
+        together = data.samples([(e, f, data.draw_rng(0, p)) for (e, f), p in zip(frames, positions, strict=True)])
+        assert calls == [len(positions) - len(mm)]  # one call for every action draw of the batch
+        alone = [data.sample(e, f, data.draw_rng(0, p)) for (e, f), p in zip(frames, positions, strict=True)]
+    finally:
+        rvq.encode = encode
+        bridge.close()
+    assert sum(not s.action_mask.any() for s in together) == len(mm)
+    for a, b in zip(together, alone, strict=True):
+        for name in ("input_ids", "token_types", "labels", "position_ids", "actions", "action_mask", "dof_mask"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        assert torch.equal(a.pixel_values, b.pixel_values)

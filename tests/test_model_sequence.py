@@ -119,3 +119,31 @@ def test_one_instruction_granularity_is_drawn_per_training_sample(builder):
     drawn = {decode(builder.action_sample({}, choices, train=True, rng=np.random.default_rng(i))) for i in range(12)}
     assert len(drawn) == 2
     assert "Instruction: tidy up the desk " in decode(builder.action_sample({}, choices))  # inference: the first
+
+
+def test_cameras_of_different_sizes_are_processed_as_each_alone(builder):
+    """One image-processor call for all cameras gives each camera's own patches and grid, in order."""
+    images = {"front": _img(48, 64), "wrist": _img(64, 32, seed=1), "top": _img(30, 30, seed=2)}
+    s = builder.action_sample(images, "go")
+    alone = [builder.action_sample({k: v}, "go") for k, v in images.items()]
+    assert s.image_grid_thw.tolist() == [a.image_grid_thw[0].tolist() for a in alone]
+    assert torch.equal(s.pixel_values, torch.cat([a.pixel_values for a in alone]))
+    n_tokens = [int((a.input_ids == builder.config.tokens.image_pad).sum()) for a in alone]
+    assert int((s.input_ids == builder.config.tokens.image_pad).sum()) == sum(n_tokens)
+
+
+def test_cached_prompt_pieces_tokenize_as_the_tokenizer_does(builder):
+    for text in ("user\nObservation: ", " Instruction: stack the cups Proprioception: ", " wrist: "):
+        want = builder.tokenizer(text, add_special_tokens=False)["input_ids"]
+        assert builder._text(text) == want and builder._text(text) == want  # the second comes from the cache
+        builder._text(text).append(-1)  # a caller's list is its own
+        assert builder._text(text) == want
+    assert builder._text("1 2 3", cache=False) == builder.tokenizer("1 2 3", add_special_tokens=False)["input_ids"]
+    assert "1 2 3" not in builder._text_ids
+
+
+def test_cpu84_preset_is_the_cpu_model_seeing_nine_tokens_a_view():
+    cpu, cpu84 = WallOSSConfig.preset("cpu"), WallOSSConfig.preset("cpu84")
+    assert cpu84.replace(name="cpu", sequence=cpu.sequence) == cpu
+    s = SequenceBuilder(cpu84).action_sample({"head": _img(112, 112), "wrist": _img(112, 112, seed=1)}, "go")
+    assert (s.input_ids == cpu84.tokens.image_pad).sum() == 2 * 9  # 84 px = 3x3 merged tokens of 28 px

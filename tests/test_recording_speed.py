@@ -12,6 +12,7 @@ import numpy as np
 from test_collection import annotation, frame, make_schema
 
 from collection import Recorder
+from collection.encoding import embed_images_if_any
 
 
 def _textured(rng, h: int, w: int) -> np.ndarray:
@@ -123,3 +124,20 @@ def test_episodes_appended_after_a_seal_get_the_right_indices(tmp_path):
     for episode, start in enumerate([0] + ends[:-1]):
         assert ds[start]["episode_index"].item() == episode
         assert ds[start]["physics_state"][2].item() == episode
+
+
+def test_image_bytes_are_embedded_only_where_a_table_has_images(tmp_path):
+    """Saving skips lerobot's row-by-row image embedding for video-only tables, and still embeds a
+    table that has an image column (its rows then carry the image bytes, not a path)."""
+    import datasets
+    from PIL import Image
+
+    plain = datasets.Dataset.from_dict({"x": [1.0, 2.0], "v": [[1.0, 2.0], [3.0, 4.0]]})
+    assert embed_images_if_any(plain) is plain
+    Image.new("RGB", (4, 4), (255, 0, 0)).save(tmp_path / "a.png")
+    table = datasets.Dataset.from_dict(
+        {"img": [str(tmp_path / "a.png")]}, features=datasets.Features(img=datasets.Image())
+    )
+    assert table.data.column("img")[0]["bytes"].as_py() is None
+    embedded = embed_images_if_any(table)
+    assert embedded.data.column("img")[0]["bytes"].as_py()[:4] == b"\x89PNG"

@@ -236,6 +236,21 @@ def test_rollout_runs_and_is_rubric_scored_with_latency_compensation(policy, env
     assert all(b - a <= r.horizon for a, b in zip(starts, starts[1:]))
 
 
+def test_the_checkpoint_sets_how_many_rows_a_rollout_executes(env):
+    """Rollouts execute the rows a checkpoint's contract names (its recipe's ``execute_rows``, recorded
+    by the trainer: tests/test_trainer.py), capped at the model's horizon; an explicit horizon
+    overrides; a source with no contract (an oracle, a peer) executes one second."""
+
+    class Source:
+        def __init__(self, contract):
+            self.metadata = {"horizon": 32, "contract": contract}
+
+    assert Rollout(env, Source({"execute_rows": 20}), RolloutConfig(clock="virtual")).horizon == 20
+    assert Rollout(env, Source({"execute_rows": 50}), RolloutConfig(clock="virtual")).horizon == 32
+    assert Rollout(env, Source({"execute_rows": 20}), RolloutConfig(clock="virtual", horizon=7)).horizon == 7
+    assert Rollout(env, Source(None), RolloutConfig(clock="virtual")).horizon == env.fps
+
+
 def _ee(env):
     return np.concatenate([env.view.ee_pose_base(a)[0] for a in A.ARMS])
 

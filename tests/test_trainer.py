@@ -317,6 +317,7 @@ def test_resume_after_kill9_reproduces_losses_then_infers(dataset, tmp_path, one
     contract = final.meta["data_contract"]
     assert contract["cameras"] == ["head", "left_wrist", "right_wrist"] and contract["state_key"] == "observation.state"
     assert contract["image_size"]["head"] == [32, 32] and contract["fps"] == 10 and contract["horizon"] == 10
+    assert contract["execute_rows"] == 20  # the from-scratch recipe's rows per chunk (rollouts cap it at horizon)
     policy = load_policy(summary["checkpoint"])
     assert policy.cameras == ("head", "left_wrist", "right_wrist") and policy.metadata["contract"] == contract
     state = np.zeros(contract["state_dim"], dtype=np.float32)

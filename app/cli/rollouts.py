@@ -138,7 +138,8 @@ def add_eval_parser(sub) -> argparse.ArgumentParser:
         "--horizon",
         type=int,
         default=None,
-        help="chunk rows kept per chunk (default: one second); fewer re-plans sooner, more closed-loop",
+        help="chunk rows kept per chunk (default: the checkpoint's --execute-rows, else one second); fewer "
+        "re-plans sooner, more closed-loop",
     )
     p.add_argument("--source", default=None, help="dataset whose state statistics to use (multi-dataset runs)")
     p.add_argument("--json", default=None, metavar="OUT", help="write the full report (per-episode timelines) here")

@@ -46,7 +46,7 @@ class RolloutConfig:
     clock: str = "virtual"
     smooth: bool = True  # ruckig streaming; False = raw chunk rows (for comparison)
     max_steps: int | None = None  # None = the task's max_steps
-    horizon: int | None = None  # chunk rows executed; None = one second at the env's fps
+    horizon: int | None = None  # chunk rows executed; None = the checkpoint's execute_rows, else one second
     timeout_s: float = 30.0  # an unanswered request this old is a fault
     latency_s: float | None = None  # virtual clock: a fixed latency instead of the measured one
     margin_ticks: int = 2
@@ -129,7 +129,8 @@ class Rollout:
             for c in self.cameras
         }
         model_h = int(meta.get("horizon") or 10**6)
-        self.horizon = min(config.horizon or env.fps, model_h)
+        # Rows executed per chunk: the config's, else what the checkpoint's recipe says, else one second.
+        self.horizon = min(config.horizon or contract.get("execute_rows") or env.fps, model_h)
         self.max_steps = config.max_steps or env.task.max_steps
         self.limits = limits_for(env)
         self.mask = env.robot.dof_mask

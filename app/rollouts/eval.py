@@ -37,7 +37,7 @@ class EvalConfig:
     latency_s: float | None = None  # fixed latency for the virtual clock; None = measured
     threads: int = 1  # torch threads per worker process
     source: str | None = None  # whose state statistics, for a checkpoint trained on several datasets
-    horizon: int | None = None  # chunk rows executed before the next chunk takes over; None = one second
+    horizon: int | None = None  # chunk rows executed before the next chunk takes over; None = the checkpoint's
     oracle: str | None = None  # "expert" / "replay" instead of a checkpoint (app.rollouts.oracles)
     dataset: str | None = None  # the recorded dataset the replay oracle replays
 

@@ -335,28 +335,70 @@ class WallDataset(torch.utils.data.IterableDataset):
                     yield self.sample(draw.episode, draw.frame, self.draw_rng(epoch, position))
 
     def sample(self, episode: int, frame: int, rng: np.random.Generator):
+        return self.samples([(episode, frame, rng)])[0]
+
+    def samples(self, draws: Sequence[tuple[int, int, np.random.Generator]]) -> list:
+        """The samples of several draws, in order; the same as :meth:`sample` on each.
+
+        The action samples' discrete codes come from one tokenizer call: the RVQ encoder is a small
+        transformer whose per-call overhead (~10 ms on a CPU core) dominates a single chunk.
+        """
+        kinds = [self._kind_of(episode, rng) for episode, _, rng in draws]
+        actions = [i for i, kind in enumerate(kinds) if kind == "action"]
+        parts = {i: self.set.normalized_chunk(draws[i][0], draws[i][1]) for i in actions}
+        codes = self.codes_of([(draws[i][0], draws[i][1], parts[i][0], parts[i][2]) for i in actions])
+        coded = dict(zip(actions, codes, strict=True))
+        return [
+            self.multimodal_sample(episode, frame, rng)
+            if kind == "multimodal"
+            else self.action_sample(episode, frame, rng, (*parts[i], coded[i]))
+            for i, ((episode, frame, rng), kind) in enumerate(zip(draws, kinds, strict=True))
+        ]
+
+    def _kind_of(self, episode: int, rng: np.random.Generator) -> str:
         kind = self.kind(rng)
-        src, e = self.set.source_of(episode)
         if kind == "multimodal":
+            src, e = self.set.source_of(episode)
             if self.bridge is not None and _has_scene(src, e):
-                return self.multimodal_sample(episode, frame, rng)
+                return kind
             self.fallbacks += 1
-        return self.action_sample(episode, frame, rng)
+        return "action"
+
+    def codes_of(self, chunks: Sequence[tuple[int, int, np.ndarray, np.ndarray]]) -> list:
+        """Discrete codes ((num_tokens,), pad -1) of (episode, frame, normalised (H, 26) chunk, (26,)
+        DoF mask) items, encoded together per chunk length; ``None`` each without a tokenizer."""
+        if self.tokenizer is None or not chunks:
+            return [None] * len(chunks)
+        out: list = [None] * len(chunks)
+        by_len: dict[int, list[int]] = {}
+        for i, item in enumerate(chunks):
+            by_len.setdefault(item[2].shape[0], []).append(i)
+        for idx in by_len.values():
+            acts = torch.from_numpy(np.stack([chunks[i][2] for i in idx]))  # (B, H, 26)
+            masks = torch.from_numpy(np.stack([chunks[i][3] for i in idx]))  # (B, 26)
+            state = None
+            if self.tokenizer_state:
+                state = torch.from_numpy(np.stack([self._raw_state(*chunks[i][:2]) for i in idx]))  # (B, S)
+            codes = self.tokenizer.encode(acts, masks, state).cpu().numpy()
+            for row, i in enumerate(idx):
+                out[i] = codes[row]
+        return out
+
+    def _raw_state(self, episode: int, frame: int) -> np.ndarray:
+        src, e = self.set.source_of(episode)
+        return src.state(e)[frame].astype(np.float32)
 
     def action_codes(self, episode: int, frame: int, chunk: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
         """(num_tokens,) discrete codes of a normalised (H, 26) chunk (padding frames hold the last target)."""
-        if self.tokenizer is None:
-            return None
-        state = None
-        if self.tokenizer_state:
-            src, e = self.set.source_of(episode)
-            state = torch.from_numpy(src.state(e)[frame][None].astype(np.float32))  # (1, S)
-        codes = self.tokenizer.encode(torch.from_numpy(chunk[None]), torch.from_numpy(mask[None]), state)
-        return codes[0].cpu().numpy()
+        return self.codes_of([(episode, frame, chunk, mask)])[0]
 
-    def action_sample(self, episode: int, frame: int, rng: np.random.Generator):
+    def action_sample(self, episode: int, frame: int, rng: np.random.Generator, prepared=None):
+        """``prepared``: this draw's (chunk, valid, mask, codes) when :meth:`samples` computed them."""
         src, e = self.set.source_of(episode)
-        chunk, valid, mask = self.set.normalized_chunk(episode, frame)
+        if prepared is None:
+            chunk, valid, mask = self.set.normalized_chunk(episode, frame)
+            prepared = (chunk, valid, mask, self.action_codes(episode, frame, chunk, mask))
+        chunk, valid, mask, codes = prepared
         state = self.set.normalized_state(episode, frame)
         images = src.images(e, frame)
         if self.set.config.train and self.set.config.image_shift:
@@ -367,7 +409,7 @@ class WallDataset(torch.utils.data.IterableDataset):
             state=state,
             actions=chunk[valid],  # padding is at the end: the builder marks the rest invalid
             dof_mask=mask,
-            action_codes=self.action_codes(episode, frame, chunk, mask),
+            action_codes=codes,
             train=self.set.config.train,
             rng=rng,
             embodiment=src.mapping.embodiment,

@@ -65,6 +65,12 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         type=int,
         help="train-time random image shift in pixels (default: 4 from scratch, 0 fine-tuning)",
     )
+    p.add_argument(
+        "--execute-rows",
+        type=int,
+        help="chunk rows a rollout of this checkpoint executes before it re-plans, saved with it "
+        "(default: 20 from scratch, one second when fine-tuning; `wall-studio eval --horizon` overrides)",
+    )
     p.add_argument("--batch-size", type=int, help="samples per step and process (default 8)")
     p.add_argument("--warmup-steps", type=int, help="linear warm-up steps (default 10%% of the steps, at most 100)")
     p.add_argument("--seed", type=int, help="seed of data order, noise and init (default 0)")
@@ -82,8 +88,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.epilog = (
         "Recipes: without --init, training starts from scratch (lr 1e-3, the token embedding and tied LM "
-        "head frozen, 4 px random image shifts); with --init it fine-tunes (the report's lr 5e-5, nothing "
-        "frozen, no shifts). --lr, --[no-]freeze-embeddings and --image-shift override the recipe."
+        "head frozen, 4 px random image shifts, rollouts re-plan every 20 chunk rows); with --init it "
+        "fine-tunes (the report's lr 5e-5, nothing frozen, no shifts, one-second chunks executed whole). "
+        "--lr, --[no-]freeze-embeddings, --image-shift and --execute-rows override the recipe."
     )
     return p
 

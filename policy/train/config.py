@@ -24,16 +24,19 @@ class Recipe:
     lr: float
     freeze_embeddings: bool  # the 150k-row token embedding (and the tied LM head) keep their values
     image_shift: int  # train-time random image translation, pixels
+    execute_rows: int | None  # chunk rows a rollout executes before it re-plans; None: one second
 
 
 # Fine-tuning a pretrained Wall-OSS / Qwen2.5-VL: the report's learning rate, nothing frozen.
 # From scratch (no --init): a 20x larger learning rate; the random token embedding is frozen (it is
 # 150k rows of random vectors either way, and its dense gradient and optimizer step cost more than a
 # small model's whole forward and backward on a CPU); a few pixels of random shift, since a vision
-# tower learning from a few dozen demos otherwise memorises pixel positions.
+# tower learning from a few dozen demos otherwise memorises pixel positions. Rollouts of a small
+# model from scratch re-plan after 20 of a chunk's 30 rows: pot_lid_covering on 20 held-out layouts
+# scored 38.5 / 47.0 / 52.0 / 40.5% executing 5 / 10 / 20 / 30 rows of the same checkpoint.
 RECIPES = {
-    "fine-tune": Recipe(lr=5e-5, freeze_embeddings=False, image_shift=0),
-    "from-scratch": Recipe(lr=1e-3, freeze_embeddings=True, image_shift=4),
+    "fine-tune": Recipe(lr=5e-5, freeze_embeddings=False, image_shift=0, execute_rows=None),
+    "from-scratch": Recipe(lr=1e-3, freeze_embeddings=True, image_shift=4, execute_rows=20),
 }
 
 
@@ -49,6 +52,7 @@ class TrainConfig:
     lr: float | None = None  # peak LR of AdamW and Muon (match_rms_adamw scaling); None: the recipe's
     freeze_embeddings: bool | None = None  # None: the recipe's (frozen from scratch)
     image_shift: int | None = None  # None: the recipe's (4 px from scratch, 0 fine-tuning)
+    execute_rows: int | None = None  # rollouts' rows per chunk, saved in checkpoints; None: the recipe's
     batch_size: int = 8  # per process
     warmup_steps: int | None = None  # None: 10% of the steps, at most 100
     weight_decay: float = 0.01
@@ -69,11 +73,13 @@ class TrainConfig:
     def __post_init__(self) -> None:
         # Unset recipe fields take the recipe's value, so a saved config holds what actually ran.
         recipe = RECIPES[self.recipe]
-        for name in ("lr", "freeze_embeddings", "image_shift"):
+        for name in ("lr", "freeze_embeddings", "image_shift", "execute_rows"):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, getattr(recipe, name))
         if self.image_shift < 0:
             raise PolicyError(f"image_shift must be >= 0 pixels, got {self.image_shift}")
+        if self.execute_rows is not None and self.execute_rows < 1:
+            raise PolicyError(f"execute_rows must be >= 1 chunk rows, got {self.execute_rows}")
         if not self.datasets:
             raise PolicyError("training needs at least one dataset (--dataset DIR)")
         if self.preset not in WallOSSConfig.presets():

@@ -96,16 +96,14 @@ class BatchStream:
     def sampler(self):
         return self.dataset.sampler
 
-    def _next_sample(self):
+    def _next_draw(self) -> tuple[int, int, np.random.Generator]:
         # Up to three tries: the current iterator, the rest of this epoch (empty when a resume lands
         # exactly on its end), a whole fresh epoch; only an epoch with no draws for this rank fails.
         for _ in range(3):
             for draw in self._draws:
                 # The sampler advanced its position past this draw before yielding it.
                 position = self.sampler.position - 1
-                return self.dataset.sample(
-                    draw.episode, draw.frame, self.dataset.draw_rng(self.sampler.epoch, position)
-                )
+                return draw.episode, draw.frame, self.dataset.draw_rng(self.sampler.epoch, position)
             self._draws = iter(self.sampler)
         raise PolicyError(
             f"rank {self.sampler.rank} gets no draws in an epoch of this data "
@@ -116,7 +114,8 @@ class BatchStream:
         return self
 
     def __next__(self) -> Batch:
-        return self.dataset.builder.collate([self._next_sample() for _ in range(self.batch_size)])
+        draws = [self._next_draw() for _ in range(self.batch_size)]
+        return self.dataset.builder.collate(self.dataset.samples(draws))
 
     def state_dict(self) -> dict[str, Any]:
         """The sampler after the last consumed draw (an epoch just finished counts as its end)."""

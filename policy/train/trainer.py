@@ -334,7 +334,7 @@ class Trainer:
                 self.config.to_dict(),
                 lambda path: save_stats(self.training_set.stats, path),
                 self.tokenizer.save,
-                self.training_set.contract(),
+                {**self.training_set.contract(), "execute_rows": self.config.execute_rows},
             )
         distributed.barrier(self.info)
         final = plan.commit() if self.info.is_main else plan.final

@@ -11,7 +11,7 @@ the same number of steps, and is scored on the same held-out layouts by ``benchm
 - ``stop-gradient``: the flow loss does not reach the VL expert (its keys/values are detached);
 - ``velocity``: co-training, but the flow loss on the predicted velocity instead of the recovered action.
 
-Each finished run is kept in ``ROOT/ablations.json``; a rerun skips what is there, so an interrupted
+All runs share one action tokenizer, fitted once under ``ROOT/tokenizer_fit``. Each finished run is kept in ``ROOT/ablations.json``; a rerun skips what is there, so an interrupted
 sweep resumes. Runs go ``--parallel`` at a time, one core each (training is single-threaded).
 """
 
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -34,7 +35,7 @@ VARIANTS = {  # name -> (strategy, loss)
 }
 
 
-def _learn_loop(args, variant: str, seed: int, run_root: Path) -> dict:
+def _learn_loop(args, variant: str, seed: int, run_root: Path, tokenizer: Path) -> dict:
     strategy, loss = VARIANTS[variant]
     out = run_root / "result.json"
     cmd = [
@@ -58,8 +59,8 @@ def _learn_loop(args, variant: str, seed: int, run_root: Path) -> dict:
         str(args.eval_episodes),
         "--latency",
         str(args.latency),
-        "--horizon",
-        str(args.horizon),
+        "--tokenizer",
+        str(tokenizer),
         "--strategy",
         strategy,
         "--loss",
@@ -71,6 +72,8 @@ def _learn_loop(args, variant: str, seed: int, run_root: Path) -> dict:
         "--json",
         str(out),
     ]
+    if args.horizon:
+        cmd += ["--horizon", str(args.horizon)]
     log = (run_root / "learn_loop.log").open("w")
     proc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     log.close()
@@ -100,6 +103,23 @@ def _record_demos(args, data: Path) -> None:
     )
 
 
+def _fit_tokenizer(args, data: Path, root: Path) -> Path:
+    """One action tokenizer for every run: the trainer's own fit (a 1-step run), on the chunks each run would fit.
+
+    Fitting it per run cost ~3 core-minutes each and made the tokenizer one more thing that differs
+    between variants.
+    """
+    fit = root / "tokenizer_fit"
+    if not (fit / "tokenizer").is_dir():
+        print("fitting the action tokenizer once ...", flush=True)
+        cmd = [sys.executable, "-m", "policy.train", "--dataset", str(data / f"{args.robot}_{args.task}")]
+        cmd += ["--out", str(fit), "--preset", args.preset, "--steps", "1", "--save-every", "1", "--batch-size", "2"]
+        cmd += ["--grad-share-every", "0", "--no-progress", "--tokenizer-steps", str(args.tokenizer_steps)]
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
+        subprocess.run(cmd, check=True, cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
+    return fit / "tokenizer"
+
+
 def summarize(rows: list[dict]) -> str:
     lines = [f"{'variant':14s} {'seeds':>5s} {'mean':>6s} {'std':>5s} {'min':>5s} {'max':>5s}  per seed"]
     for variant in VARIANTS:
@@ -127,12 +147,14 @@ def main() -> None:
     ap.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
     ap.add_argument("--eval-episodes", type=int, default=20)
     ap.add_argument("--latency", type=float, default=0.1)
-    ap.add_argument("--horizon", type=int, default=10)
+    ap.add_argument("--horizon", type=int, default=None, help="chunk rows kept per plan (default: the recipe's)")
+    ap.add_argument("--tokenizer-steps", type=int, default=300)
     ap.add_argument("--parallel", type=int, default=2)
     args = ap.parse_args()
     root = Path(args.root)
     data = root / "data"
     _record_demos(args, data)
+    tokenizer = _fit_tokenizer(args, data, root)
     store = root / "ablations.json"
     rows = json.loads(store.read_text())["runs"] if store.is_file() else []
     done = {(r["variant"], r["seed"]) for r in rows}
@@ -145,7 +167,7 @@ def main() -> None:
         link = run_root / "data"
         if not link.exists():
             link.symlink_to(data.resolve(), target_is_directory=True)
-        row = _learn_loop(args, variant, seed, run_root)
+        row = _learn_loop(args, variant, seed, run_root, tokenizer)
         print(
             f"{variant:14s} seed {seed}: held-out progress {row['progress']:5.1f}%  "
             f"({row['train_minutes']:.1f} train min)",
@@ -159,7 +181,7 @@ def main() -> None:
             store.write_text(json.dumps({"args": vars(args), "runs": rows}, indent=1))
     print(
         f"\n{args.task}, {args.episodes} demos, {args.steps} steps, {args.eval_episodes} held-out layouts, "
-        f"latency {args.latency} s, horizon {args.horizon}"
+        f"latency {args.latency} s, horizon {args.horizon or 'from the recipe'}"
     )
     print(summarize(rows))
 

@@ -86,7 +86,11 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
             str(args.seed),
         ]
         return cmd + (["--steps", str(args.steps)] if args.steps else [])
-    steps = args.steps or _calibrated_steps(args, dataset, run)
+    if args.steps:
+        steps, tokenizer = args.steps, args.tokenizer
+    else:
+        steps = _calibrated_steps(args, dataset, run)
+        tokenizer = args.tokenizer or _probe_tokenizer(run)
     # Rounded up: rounding down put the last periodic save one step before the final one (2499 and 2500),
     # and each was evaluated.
     save_every = max(1, math.ceil(steps * args.eval_every / args.minutes))
@@ -113,9 +117,8 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
         "--grad-share-every",
         "0",
         "--no-progress",
-        "--tokenizer-steps",
-        str(args.tokenizer_steps),
     ]
+    cmd += ["--tokenizer", tokenizer] if tokenizer else ["--tokenizer-steps", str(args.tokenizer_steps)]
     if args.lr:
         cmd += ["--lr", str(args.lr)]
     if args.strategy == "flow-only":
@@ -123,6 +126,16 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
     elif args.strategy == "stop-gradient":
         cmd.append("--stop-gradient")
     return cmd
+
+
+def _probe_path(run: Path) -> Path:
+    return run.parent / f".{run.name}_probe"
+
+
+def _probe_tokenizer(run: Path) -> str | None:
+    """The calibration probe's tokenizer, fitted with the run's seed on the same data: the run need not fit it again."""
+    path = _probe_path(run) / "tokenizer"
+    return str(path) if path.is_dir() else None
 
 
 def _calibrated_steps(args, dataset: str, run: Path) -> int:
@@ -134,7 +147,7 @@ def _calibrated_steps(args, dataset: str, run: Path) -> int:
     pot_lid_covering, the run then averaged 0.65-0.70 s once warm and finished its 45-minute schedule
     in 28 minutes; this probe said 0.89 s on the same data, still on the safe side.
     """
-    probe = run.parent / f".{run.name}_probe"
+    probe = _probe_path(run)
     cmd = [
         sys.executable,
         "-m",
@@ -154,9 +167,10 @@ def _calibrated_steps(args, dataset: str, run: Path) -> int:
         "--grad-share-every",
         "0",
         "--no-progress",
-        "--tokenizer-steps",
-        str(args.tokenizer_steps),
+        "--seed",
+        str(args.seed),
     ]
+    cmd += ["--tokenizer", args.tokenizer] if args.tokenizer else ["--tokenizer-steps", str(args.tokenizer_steps)]
     subprocess.run(cmd, check=True, cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL)
     rows = [json.loads(line) for line in (probe / "metrics.jsonl").read_text().splitlines()]
     warm = [r["step_s"] for r in rows[PROBE_STEPS // 2 :]]
@@ -301,6 +315,7 @@ def main() -> None:
     ap.add_argument("--strategy", choices=("co-training", "flow-only", "stop-gradient"), default="co-training")
     ap.add_argument("--loss", choices=("action", "velocity"), default="action")
     ap.add_argument("--tokenizer-steps", type=int, default=300)
+    ap.add_argument("--tokenizer", default=None, help="a saved action-tokenizer folder (default: fit one on the demos)")
     ap.add_argument("--eval-episodes", type=int, default=20, help="held-out layouts (seeds 0..N-1)")
     ap.add_argument("--eval-steps", type=int, default=None, help="control ticks per rollout (default: the task's)")
     ap.add_argument("--latency", type=float, default=0.1, help="fixed policy latency of the virtual clock [s]")

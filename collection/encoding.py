@@ -5,11 +5,12 @@ thread per camera, with its own settings (keyframe every 2 frames, CRF 30, yuv42
 offered decode through torchcodec, lerobot's video backend; H.264 is the default here because it
 keeps up with rendering on a CPU-only machine.
 
-:func:`tune_encoders` changes two things lerobot 0.4.4 does not expose: what feeds each frame's
-running image statistics, and the per-save embedding of image bytes that video-only tables skip. Every encoder thread updates quantile histograms with all of a frame's pixels, and
+:func:`tune_lerobot_saving` changes two things lerobot 0.4.4 does not expose: what feeds each
+frame's running image statistics, and the per-save embedding of image bytes, which video-only tables
+skip. Every encoder thread updates quantile histograms with all of a frame's pixels, and
 ``np.histogram`` sorts them: ~10 ms a frame per 224² camera on one CPU core, more than encoding
-itself (``benchmarks/record_speed.py --levers``: demos end to end went from ~0.5 to ~0.7 of the bare render). The
-statistics now see every ``stride``-th pixel in each direction (at most ``STATS_SIDE`` a side;
+itself (``benchmarks/record_speed.py --levers``: demos end to end went from ~0.5 to ~0.7 of the
+bare render). The statistics now see every ``stride``-th pixel in each direction (at most ``STATS_SIDE`` a side;
 lerobot itself subsamples images of 300 px and more), as float32. The cast also fixes lerobot's
 own bug (huggingface/lerobot#3682, fixed upstream after 0.4.4): squaring uint8 pixels overflowed,
 so every image ``std`` in ``stats.json`` came out near 0 and a LeRobot policy normalising its
@@ -73,10 +74,11 @@ def stats_pixels(img: np.ndarray, target_size: int = 150, max_size_threshold: in
     return np.asarray(img[:, ::stride, ::stride], dtype=np.float32)
 
 
-def tune_encoders() -> None:
-    """Point lerobot's image statistics at :func:`stats_pixels`; idempotent.
+def tune_lerobot_saving() -> None:
+    """Point lerobot's image statistics at :func:`stats_pixels` and its per-save image embedding at
+    :func:`embed_images_if_any`; idempotent.
 
-    It is a module attribute lerobot looks up each time a video starts, so this must run before a
+    Both are module attributes lerobot looks up each time they are used, so this must run before a
     recorder's first frame (``Recorder`` calls it on open).
     """
     from lerobot.datasets import compute_stats, lerobot_dataset

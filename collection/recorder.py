@@ -47,7 +47,7 @@ import numpy as np
 
 from collection import journal
 from collection.annotations import ANNOTATIONS_PATH, LOCK_PATH, Annotations, EpisodeAnnotation
-from collection.encoding import DEFAULT_CODEC, check_codec, quiet_encoders, tune_encoders
+from collection.encoding import DEFAULT_CODEC, check_codec, quiet_encoders, tune_lerobot_saving
 from collection.errors import CollectionError
 from collection.features import ACTION, CURRENT_KEYS, STATE, DatasetSchema, FeatureKeys, image_key, keys_of
 from collection.frame import RecordedFrame
@@ -137,7 +137,7 @@ class Recorder:
         self.encoder_threads = encoder_threads
         self.keys: FeatureKeys = CURRENT_KEYS  # the dataset's layout; an older dataset keeps its own
         quiet_encoders()
-        tune_encoders()
+        tune_lerobot_saving()
         self._store = PendingStore(self.root)
         try:
             self.recovered = self._recover()

@@ -348,12 +348,13 @@ class WallDataset(torch.utils.data.IterableDataset):
         parts = {i: self.set.normalized_chunk(draws[i][0], draws[i][1]) for i in actions}
         codes = self.codes_of([(draws[i][0], draws[i][1], parts[i][0], parts[i][2]) for i in actions])
         coded = dict(zip(actions, codes, strict=True))
-        return [
-            self.multimodal_sample(episode, frame, rng)
-            if kind == "multimodal"
-            else self.action_sample(episode, frame, rng, (*parts[i], coded[i]))
-            for i, ((episode, frame, rng), kind) in enumerate(zip(draws, kinds, strict=True))
-        ]
+        out = []
+        for i, (episode, frame, rng) in enumerate(draws):
+            if kinds[i] == "multimodal":
+                out.append(self.multimodal_sample(episode, frame, rng))
+            else:
+                out.append(self.action_sample(episode, frame, rng, (*parts[i], coded[i])))
+        return out
 
     def _kind_of(self, episode: int, rng: np.random.Generator) -> str:
         kind = self.kind(rng)
@@ -388,16 +389,12 @@ class WallDataset(torch.utils.data.IterableDataset):
         src, e = self.set.source_of(episode)
         return src.state(e)[frame].astype(np.float32)
 
-    def action_codes(self, episode: int, frame: int, chunk: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
-        """(num_tokens,) discrete codes of a normalised (H, 26) chunk (padding frames hold the last target)."""
-        return self.codes_of([(episode, frame, chunk, mask)])[0]
-
     def action_sample(self, episode: int, frame: int, rng: np.random.Generator, prepared=None):
         """``prepared``: this draw's (chunk, valid, mask, codes) when :meth:`samples` computed them."""
         src, e = self.set.source_of(episode)
         if prepared is None:
             chunk, valid, mask = self.set.normalized_chunk(episode, frame)
-            prepared = (chunk, valid, mask, self.action_codes(episode, frame, chunk, mask))
+            prepared = (chunk, valid, mask, self.codes_of([(episode, frame, chunk, mask)])[0])
         chunk, valid, mask, codes = prepared
         state = self.set.normalized_state(episode, frame)
         images = src.images(e, frame)

@@ -167,3 +167,32 @@ def test_learn_loop_smoke_trains_wall_and_act_and_evaluates_both(tmp_path):
         assert curve and curve[-1]["step"] >= 1 and 0.0 <= curve[-1]["progress"] <= 100.0
         assert curve[-1]["chunks"]["executed"] + curve[-1]["chunks"]["rejected"] >= 1
     assert "held-out progress" in proc.stdout and (tmp_path / "root" / "learning_curve.png").stat().st_size > 1000
+
+
+def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monkeypatch):
+    """The calibration probe fits the tokenizer with the run's seed; the run loads that fit instead of
+    fitting again. A fixed step count has no probe, so a stale probe folder is not picked up."""
+    import argparse
+    import importlib
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    learn_loop = importlib.import_module("learn_loop")
+    monkeypatch.setattr(learn_loop, "_calibrated_steps", lambda args, dataset, run: 120)
+    run = tmp_path / "runs" / "wall-co-training-action-s3"
+    (tmp_path / "runs" / ".wall-co-training-action-s3_probe" / "tokenizer").mkdir(parents=True)
+    args = argparse.Namespace(
+        steps=None, minutes=10.0, eval_every=5.0, preset="cpu", batch_size=16, seed=3, loss="action",
+        tokenizer=None, tokenizer_steps=300, lr=None, strategy="co-training",
+    )  # fmt: skip
+
+    def flag(cmd, name):
+        return cmd[cmd.index(name) + 1] if name in cmd else None
+
+    cmd = learn_loop._train_command("wall", args, "data/ds", run)
+    assert flag(cmd, "--tokenizer") == str(run.parent / ".wall-co-training-action-s3_probe" / "tokenizer")
+    assert (flag(cmd, "--steps"), flag(cmd, "--save-every"), "--tokenizer-steps" in cmd) == ("120", "60", False)
+    args.steps = 50
+    cmd = learn_loop._train_command("wall", args, "data/ds", run)
+    assert (flag(cmd, "--tokenizer"), flag(cmd, "--tokenizer-steps")) == (None, "300")
+    args.tokenizer = "shared/tokenizer"  # the ablations' one fit
+    assert flag(learn_loop._train_command("wall", args, "data/ds", run), "--tokenizer") == "shared/tokenizer"

@@ -11,20 +11,22 @@ the same number of steps, and is scored on the same held-out layouts by ``benchm
 - ``stop-gradient``: the flow loss does not reach the VL expert (its keys/values are detached);
 - ``velocity``: co-training, but the flow loss on the predicted velocity instead of the recovered action.
 
-All runs share one action tokenizer, fitted once under ``ROOT/tokenizer_fit``. Each finished run is kept in ``ROOT/ablations.json``; a rerun skips what is there, so an interrupted
-sweep resumes. Runs go ``--parallel`` at a time, one core each (training is single-threaded).
+All runs share one action tokenizer, fitted once under ``ROOT/tokenizer_fit``. Each finished run is
+kept in ``ROOT/ablations.json``; a rerun skips what is there, so an interrupted sweep resumes. Runs
+go ``--parallel`` at a time, one core each (training is single-threaded).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
+
+from learn_loop import _env as learn_loop_env  # this folder is on sys.path when run as a script
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = {  # name -> (strategy, loss)
@@ -106,8 +108,7 @@ def _record_demos(args, data: Path) -> None:
 def _fit_tokenizer(args, data: Path, root: Path) -> Path:
     """One action tokenizer for every run: the trainer's own fit (a 1-step run), on the chunks each run would fit.
 
-    Fitting it per run cost ~3 core-minutes each and made the tokenizer one more thing that differs
-    between variants.
+    Fitting it per run cost ~3 core-minutes a run, and gave each training seed its own tokenizer.
     """
     fit = root / "tokenizer_fit"
     if not (fit / "tokenizer").is_dir():
@@ -115,8 +116,7 @@ def _fit_tokenizer(args, data: Path, root: Path) -> Path:
         cmd = [sys.executable, "-m", "policy.train", "--dataset", str(data / f"{args.robot}_{args.task}")]
         cmd += ["--out", str(fit), "--preset", args.preset, "--steps", "1", "--save-every", "1", "--batch-size", "2"]
         cmd += ["--grad-share-every", "0", "--no-progress", "--tokenizer-steps", str(args.tokenizer_steps)]
-        env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
-        subprocess.run(cmd, check=True, cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
+        subprocess.run(cmd, check=True, cwd=ROOT, env=learn_loop_env(), stdout=subprocess.DEVNULL)
     return fit / "tokenizer"
 
 

@@ -120,7 +120,7 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
         "0",
         "--no-progress",
     ]
-    cmd += ["--tokenizer", tokenizer] if tokenizer else ["--tokenizer-steps", str(args.tokenizer_steps)]
+    cmd += _tokenizer_args(tokenizer, args)
     if args.lr:
         cmd += ["--lr", str(args.lr)]
     if args.strategy == "flow-only":
@@ -128,6 +128,11 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
     elif args.strategy == "stop-gradient":
         cmd.append("--stop-gradient")
     return cmd
+
+
+def _tokenizer_args(tokenizer: str | None, args) -> list[str]:
+    """Load a saved tokenizer, or have the trainer fit one."""
+    return ["--tokenizer", tokenizer] if tokenizer else ["--tokenizer-steps", str(args.tokenizer_steps)]
 
 
 def _probe_path(run: Path) -> Path:
@@ -172,7 +177,7 @@ def _calibrated_steps(args, dataset: str, run: Path) -> int:
         "--seed",
         str(args.seed),
     ]
-    cmd += ["--tokenizer", args.tokenizer] if args.tokenizer else ["--tokenizer-steps", str(args.tokenizer_steps)]
+    cmd += _tokenizer_args(args.tokenizer, args)
     subprocess.run(cmd, check=True, cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL)
     rows = [json.loads(line) for line in (probe / "metrics.jsonl").read_text().splitlines()]
     warm = [r["step_s"] for r in rows[PROBE_STEPS // 2 :]]

@@ -10,8 +10,8 @@ frame's running image statistics, and the per-save embedding of image bytes, whi
 skip. Every encoder thread updates quantile histograms with all of a frame's pixels, and
 ``np.histogram`` sorts them: ~10 ms a frame per 224² camera on one CPU core, more than encoding
 itself (``benchmarks/record_speed.py --levers``: demos end to end went from ~0.5 to ~0.7 of the
-bare render). The statistics now see every ``stride``-th pixel in each direction (at most ``STATS_SIDE`` a side;
-lerobot itself subsamples images of 300 px and more), as float32. The cast also fixes lerobot's
+bare render). The statistics now see every ``stride``-th pixel in each direction (at most
+``STATS_SIDE`` a side; lerobot itself subsamples images of 300 px and more), as float32. The cast also fixes lerobot's
 own bug (huggingface/lerobot#3682, fixed upstream after 0.4.4): squaring uint8 pixels overflowed,
 so every image ``std`` in ``stats.json`` came out near 0 and a LeRobot policy normalising its
 cameras by it divided by ~0.

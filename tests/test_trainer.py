@@ -365,3 +365,67 @@ def test_torchrun_two_processes_cpu(dataset, tmp_path):
     owned = [set(s["state"]) for s in shards]
     assert owned[0] and owned[1] and not owned[0] & owned[1]  # each matrix's momentum lives on one owner
     assert len(read_metrics(run / "metrics.jsonl")) == 2
+
+
+def test_weight_ema_averages_trained_parameters_and_swaps_back():
+    from policy.train.ema import WeightEMA
+
+    model = torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.Linear(2, 1))
+    model[1].bias.requires_grad_(False)  # frozen: never averaged
+    ema = WeightEMA(model, decay=0.5)
+    assert "1.bias" not in ema.names and len(ema.names) == 3
+    start = model[0].weight.detach().clone()
+    with torch.no_grad():
+        model[0].weight.add_(1.0)
+    ema.update()  # rate min(0.5, 1/10) = 0.1: the average moves 90% of the way
+    np.testing.assert_allclose(ema.shadow[0], start + 0.9, rtol=1e-6)
+    with torch.no_grad():
+        model[0].weight.add_(1.0)
+    ema.update()  # rate min(0.5, 2/11)
+    expected = (start + 0.9) * (2 / 11) + (start + 2.0) * (9 / 11)
+    np.testing.assert_allclose(ema.shadow[0], expected, rtol=1e-6)
+    trained = model[0].weight.detach().clone()
+    with ema.swapped_into(model) as averaged:
+        np.testing.assert_allclose(averaged[0].weight.detach(), expected, rtol=1e-6)
+    torch.testing.assert_close(model[0].weight.detach(), trained)  # the trained weights are back
+    with pytest.raises(PolicyError, match=r"ema_decay must lie in \(0, 1\)"):
+        WeightEMA(model, decay=1.0)
+
+
+@pytest.mark.timeout(300)
+def test_ema_checkpoints_serve_the_average_and_resume_it(dataset, tmp_path, one_thread):
+    import shutil
+
+    from safetensors.torch import load_file
+
+    from policy.inference import load_policy
+    from policy.inference.checkpoint_files import resolve_checkpoint
+
+    def run(out: Path, resume: bool = False):
+        config = TrainConfig(datasets=(str(dataset),), out=str(out), steps=4, save_every=2, ema_decay=0.9, **FAST)
+        return train(config, resume=resume, given={"out": str(out)} if resume else None, progress=False)
+
+    whole = tmp_path / "whole"
+    run(whole)
+    final = ckpt.open_checkpoint(ckpt.latest_checkpoint(whole))
+    assert final.meta["model"] == "ema" and final.model_dir.name == "model" and final.averaged_dir is not None
+    assert resolve_checkpoint(whole).model_dir == final.averaged_dir  # rollouts act with the average
+    averaged = load_file(str(final.averaged_dir / "model.safetensors"))
+    trained = load_file(str(final.model_dir / "model.safetensors"))
+    assert averaged.keys() == trained.keys()
+    moved = [k for k in trained if not torch.equal(trained[k], averaged[k])]
+    frozen = [k for k in moved if "embed_tokens" in k or k == "lm_head.weight"]
+    assert moved and not frozen  # the token embedding is frozen from scratch: identical in both
+
+    resumed = tmp_path / "resumed"
+    run(resumed)
+    shutil.rmtree(resumed / ckpt.CHECKPOINTS / "step_000004")  # as if killed after the step-2 save
+    run(resumed, resume=True)
+    again = load_file(str(ckpt.open_checkpoint(ckpt.latest_checkpoint(resumed)).averaged_dir / "model.safetensors"))
+    for key in averaged:
+        torch.testing.assert_close(again[key], averaged[key], rtol=1e-5, atol=1e-6, msg=key)
+
+    policy = load_policy(str(whole))
+    state = np.zeros(final.meta["data_contract"]["state_dim"], dtype=np.float32)
+    imgs = {c: np.zeros((32, 32, 3), np.uint8) for c in policy.cameras}
+    assert np.isfinite(policy.infer({"images": imgs, "state": state, "instruction": "sort"})["actions"]).all()

@@ -74,6 +74,12 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, help="samples per step and process (default 8)")
     p.add_argument("--warmup-steps", type=int, help="linear warm-up steps (default 10%% of the steps, at most 100)")
     p.add_argument("--seed", type=int, help="seed of data order, noise and init (default 0)")
+    p.add_argument(
+        "--ema-decay",
+        type=float,
+        help="keep an exponential moving average of the weights with this decay (e.g. 0.997) in every "
+        "checkpoint; rollouts and exports then use it (default 0: off)",
+    )
     p.add_argument("--flow-only", action="store_const", const=True, help="ablation: drop the action-token CE")
     p.add_argument(
         "--stop-gradient", action="store_const", const=True, help="ablation: the flow loss does not reach the VL expert"

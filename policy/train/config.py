@@ -57,6 +57,7 @@ class TrainConfig:
     warmup_steps: int | None = None  # None: 10% of the steps, at most 100
     weight_decay: float = 0.01
     max_grad_norm: float = 1.0
+    ema_decay: float = 0.0  # > 0: checkpoints also keep this moving average of the weights; inference uses it
     seed: int = 0
     flow_only: bool = False  # ablation: no action-token CE
     stop_gradient: bool = False  # ablation: flow loss does not reach the VL expert
@@ -99,6 +100,8 @@ class TrainConfig:
                 f"need positive steps/save_every/batch_size/log_every/tokenizer_steps, lr and "
                 f"max_grad_norm, and grad_share_every >= 0; got {', '.join(bad) or 'a bad lr/clip'}"
             )
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise PolicyError(f"ema_decay must lie in [0, 1) (0: off), got {self.ema_decay}")
         if not 0.0 <= self.mm_ratio <= 1.0:
             raise PolicyError(f"mm_ratio must lie in [0, 1], got {self.mm_ratio}")
         if self.warmup_steps is not None and not 0 <= self.warmup_steps <= self.steps:

@@ -5,6 +5,7 @@ position, statistics, tokenizer), one folder per save, written atomically, plus 
       latest                        text: "checkpoints/step_000100"
       checkpoints/step_000100/
         model/                      config.json + model.safetensors (WallOSS.save_pretrained)
+        ema/                        with --ema-decay: the averaged weights, which inference loads
         trainer.json                step, world size, the run's TrainConfig, file index
         optimizer_rank{r}.{safetensors,json}   TrainOptimizer state (policy.train.state_io)
         scheduler.{safetensors,json}           the LambdaLR states
@@ -39,6 +40,7 @@ from policy.train.state_io import load_state, save_state
 CHECKPOINTS = "checkpoints"
 LATEST = "latest"
 TRAINER_FILE = "trainer.json"
+EMA_DIR = "ema"
 FORMAT = "wall-oss-train-checkpoint/1"
 
 
@@ -170,12 +172,17 @@ def save_main_files(
     save_stats: Callable[[Path], Any] | None,
     save_tokenizer: Callable[[Path], Any] | None,
     data_contract: dict[str, Any] | None = None,
+    save_averaged: Callable[[Path], Any] | None = None,
 ) -> None:
     """Rank 0's part: model, schedulers, stats, tokenizer and, last, ``trainer.json``.
 
     ``data_contract`` (``TrainingSet.contract``) is what inference must reproduce from training.
+    ``save_averaged`` writes the weights' moving average: ``model`` then names it, the weights
+    inference loads, and ``train_model`` the trained weights a resume continues from.
     """
     save_model(directory / "model")
+    if save_averaged is not None:
+        save_averaged(directory / EMA_DIR)
     save_state([s.state_dict() for s in schedulers], directory / "scheduler")
     if save_stats is not None:
         save_stats(directory / "norm_stats.json")
@@ -188,7 +195,8 @@ def save_main_files(
             "step": step,
             "world_size": world_size,
             "train_config": train_config,
-            "model": "model",
+            "model": EMA_DIR if save_averaged is not None else "model",
+            "train_model": "model",
             "norm_stats": "norm_stats.json" if save_stats is not None else None,
             "tokenizer": "tokenizer" if save_tokenizer is not None else None,
             "data_contract": data_contract,
@@ -232,7 +240,14 @@ class LoadedCheckpoint:
 
     @property
     def model_dir(self) -> Path:
-        return self.directory / self.meta["model"]
+        """The trained weights a resume continues from (not their moving average)."""
+        return self.directory / self.meta.get("train_model", self.meta["model"])
+
+    @property
+    def averaged_dir(self) -> Path | None:
+        """The moving average of the weights, if the run kept one."""
+        path = self.directory / EMA_DIR
+        return path if self.meta["model"] == EMA_DIR and path.is_dir() else None
 
     @property
     def tokenizer_dir(self) -> Path | None:

@@ -37,6 +37,7 @@ from policy.train import resume_state as ckpt
 from policy.train.collectives import broadcast_module_
 from policy.train.config import TOKENIZER_KINDS, TrainConfig
 from policy.train.data import BatchStream, common_fps, epoch_size, open_sources, tokenizer_chunks
+from policy.train.ema import WeightEMA
 from policy.train.grad_share import gradient_shares, term_weights, vl_expert_params
 from policy.train.metrics import METRICS_FILE, MetricsWriter, truncate_after
 from policy.train.optim import OptimConfig, TrainOptimizer, build_optimizer, build_schedule
@@ -117,8 +118,8 @@ def build_model(
 def _init_model(path: Path, model_config: WallOSSConfig, device: torch.device) -> WallOSS:
     from policy.model.release import is_release_dir
 
-    if _is_train_checkpoint(path):
-        path = path / "model"
+    if _is_train_checkpoint(path):  # the weights its policy acts with: the average, if it kept one
+        path = path / ckpt.read_json(path / ckpt.TRAINER_FILE)["model"]
     meta = path / "config.json"
     if not meta.is_file():
         raise PolicyError(
@@ -238,6 +239,7 @@ class Trainer:
         self.model = distributed.shard_model(model, info)
         self.optimizer, self.schedulers = build_optim(self.model, cfg, info)
         self.hooks = self.optimizer.install_wait_hooks(self.model)
+        self.ema = self._ema()
         self.builder = SequenceBuilder.for_model(self.model)  # a released model's own tokenizer, if it has one
         bridge = None
         if cfg.mm_ratio > 0:
@@ -252,6 +254,20 @@ class Trainer:
             self._restore(self.resume_from)
         self.vl_params = vl_expert_params(self.model)
         self.weights = term_weights(self.model.config.loss)
+
+    def _ema(self) -> WeightEMA | None:
+        """Rank 0's moving average of the weights (every rank holds the same whole model without FSDP)."""
+        if not self.config.ema_decay or not self.info.is_main:
+            return None
+        if self.info.fsdp:
+            raise PolicyError("--ema-decay averages whole models; FSDP (multi-GPU) runs do not support it yet")
+        ema = WeightEMA(self.model, self.config.ema_decay)
+        if self.resume_from is not None:
+            averaged = self.resume_from.averaged_dir
+            if averaged is None:
+                raise PolicyError(f"checkpoint {self.resume_from.directory} has no averaged weights to resume")
+            ema.load_from(WallOSS.from_pretrained(averaged, device=self.info.device), self.resume_from.step)
+        return ema
 
     def _release_init(self) -> Path | None:
         """The released Wall-OSS-0.5 folder this run starts from, if it does."""
@@ -308,6 +324,9 @@ class Trainer:
         self.optimizer.step()
         for scheduler in self.schedulers:
             scheduler.step()
+        if self.ema is not None:
+            self.optimizer.finish()  # DMuon's broadcasts of the new weights must land first
+            self.ema.update()
         self.optimizer.zero_grad()
         metrics.update({k: float(losses[k].detach()) for k in LOSS_TERMS})
         metrics["grad_norm"] = float(grad_norm)
@@ -335,6 +354,7 @@ class Trainer:
                 lambda path: save_stats(self.training_set.stats, path),
                 self.tokenizer.save,
                 {**self.training_set.contract(), "execute_rows": self.config.execute_rows},
+                self._save_averaged if self.ema is not None else None,
             )
         distributed.barrier(self.info)
         final = plan.commit() if self.info.is_main else plan.final
@@ -350,12 +370,18 @@ class Trainer:
             plain.load_state_dict(full)
             for name in ("text_tokenizer", "release_config", "release_processors", "release_files"):
                 setattr(plain, name, getattr(self.model, name, None))  # what a release brought, saved with it
-            plain.save_pretrained(directory)
         else:
             plain = self.model
-            plain.save_pretrained(directory)
+        self._write_model(plain, directory)
+
+    def _save_averaged(self, directory: Path) -> None:
+        with self.ema.swapped_into(self.model) as averaged:
+            self._write_model(averaged, directory)
+
+    def _write_model(self, model: WallOSS, directory: Path) -> None:
+        model.save_pretrained(directory)
         if self.release_init is not None:  # also the release's own layout, for LeRobot's wall_oss_05 loader
-            plain.save_wall_oss(directory / RELEASE_DIR, stats=self._release_stats())
+            model.save_wall_oss(directory / RELEASE_DIR, stats=self._release_stats())
 
     def _release_stats(self) -> dict[str, NormStats]:
         stats = self.training_set.stats

@@ -123,7 +123,7 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
     cmd += _tokenizer_args(tokenizer, args)
     if args.lr:
         cmd += ["--lr", str(args.lr)]
-    if args.ema_decay:
+    if args.ema_decay is not None:
         cmd += ["--ema-decay", str(args.ema_decay)]
     if args.strategy == "flow-only":
         cmd.append("--flow-only")
@@ -322,7 +322,7 @@ def main() -> None:
     ap.add_argument("--act-batch-size", type=int, default=16)
     ap.add_argument("--lr", type=float, default=None, help="default: the from-scratch recipe's")
     ap.add_argument(
-        "--ema-decay", type=float, default=None, help="checkpoints keep (and rollouts use) a weight average"
+        "--ema-decay", type=float, default=None, help="the weight average rollouts use (default: the recipe's; 0 off)"
     )
     ap.add_argument("--strategy", choices=("co-training", "flow-only", "stop-gradient"), default="co-training")
     ap.add_argument("--loss", choices=("action", "velocity"), default="action")

@@ -39,8 +39,11 @@ def test_recipe_follows_init_and_explicit_values_win():
     assert (tune.recipe, tune.lr, tune.freeze_embeddings, tune.image_shift) == ("fine-tune", 5e-5, False, 0)
     mine = TrainConfig(datasets=("d",), out="o", lr=2e-4, freeze_embeddings=False, image_shift=0)
     assert (mine.lr, mine.freeze_embeddings, mine.image_shift) == (2e-4, False, 0)
+    assert (scratch.ema_decay, tune.ema_decay) == (RECIPES["from-scratch"].ema_decay, 0.0) and scratch.ema_decay > 0
     # A saved config holds the resolved values, so a resume re-creates the same run.
     assert TrainConfig.from_dict(scratch.to_dict()) == scratch
+    saved_before_averaging = {k: v for k, v in scratch.to_dict().items() if k != "ema_decay"}
+    assert TrainConfig.from_dict(saved_before_averaging).ema_decay == 0.0  # those runs kept no average
     from policy.errors import PolicyError
 
     with pytest.raises(PolicyError, match="image_shift must be >= 0"):

@@ -77,8 +77,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument(
         "--ema-decay",
         type=float,
-        help="keep an exponential moving average of the weights with this decay (e.g. 0.997) in every "
-        "checkpoint; rollouts and exports then use it (default 0: off)",
+        help="keep an exponential moving average of the weights with this decay in every checkpoint; "
+        "rollouts and exports then use it (default: 0.998 from scratch, 0 = off when fine-tuning)",
     )
     p.add_argument("--flow-only", action="store_const", const=True, help="ablation: drop the action-token CE")
     p.add_argument(
@@ -94,9 +94,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.epilog = (
         "Recipes: without --init, training starts from scratch (lr 1e-3, the token embedding and tied LM "
-        "head frozen, 4 px random image shifts, rollouts re-plan every 20 chunk rows); with --init it "
-        "fine-tunes (the report's lr 5e-5, nothing frozen, no shifts, one-second chunks executed whole). "
-        "--lr, --[no-]freeze-embeddings, --image-shift and --execute-rows override the recipe."
+        "head frozen, 4 px random image shifts, rollouts re-plan every 20 chunk rows and act with a 0.998 "
+        "moving average of the weights); with --init it fine-tunes (the report's lr 5e-5, nothing frozen, "
+        "no shifts, one-second chunks executed whole, no average). --lr, --[no-]freeze-embeddings, "
+        "--image-shift, --execute-rows and --ema-decay override the recipe."
     )
     return p
 

@@ -25,6 +25,7 @@ class Recipe:
     freeze_embeddings: bool  # the 150k-row token embedding (and the tied LM head) keep their values
     image_shift: int  # train-time random image translation, pixels
     execute_rows: int | None  # chunk rows a rollout executes before it re-plans; None: one second
+    ema_decay: float  # checkpoints' moving average of the weights, which rollouts use; 0: none
 
 
 # Fine-tuning a pretrained Wall-OSS / Qwen2.5-VL: the report's learning rate, nothing frozen.
@@ -34,9 +35,12 @@ class Recipe:
 # tower learning from a few dozen demos otherwise memorises pixel positions. Rollouts of a small
 # model from scratch re-plan after 20 of a chunk's 30 rows: pot_lid_covering on 20 held-out layouts
 # scored 38.5 / 47.0 / 52.0 / 40.5% executing 5 / 10 / 20 / 30 rows of the same checkpoint.
+# From scratch, rollouts act with a 0.998 moving average of the weights: switch_pressing at training
+# seed 1 (2500 steps, 20 held-out layouts) scored 65.0 / 74.5% averaged against 55.0 / 66.5% for the
+# same run's own weights at steps 1875 / 2500. Fine-tuning keeps none: a 4B model's fp32 copy is 17 GB.
 RECIPES = {
-    "fine-tune": Recipe(lr=5e-5, freeze_embeddings=False, image_shift=0, execute_rows=None),
-    "from-scratch": Recipe(lr=1e-3, freeze_embeddings=True, image_shift=4, execute_rows=20),
+    "fine-tune": Recipe(lr=5e-5, freeze_embeddings=False, image_shift=0, execute_rows=None, ema_decay=0.0),
+    "from-scratch": Recipe(lr=1e-3, freeze_embeddings=True, image_shift=4, execute_rows=20, ema_decay=0.998),
 }
 
 
@@ -57,7 +61,7 @@ class TrainConfig:
     warmup_steps: int | None = None  # None: 10% of the steps, at most 100
     weight_decay: float = 0.01
     max_grad_norm: float = 1.0
-    ema_decay: float = 0.0  # > 0: checkpoints also keep this moving average of the weights; inference uses it
+    ema_decay: float | None = None  # checkpoints' weight average, which inference uses; 0: off; None: the recipe's
     seed: int = 0
     flow_only: bool = False  # ablation: no action-token CE
     stop_gradient: bool = False  # ablation: flow loss does not reach the VL expert
@@ -74,7 +78,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         # Unset recipe fields take the recipe's value, so a saved config holds what actually ran.
         recipe = RECIPES[self.recipe]
-        for name in ("lr", "freeze_embeddings", "image_shift", "execute_rows"):
+        for name in ("lr", "freeze_embeddings", "image_shift", "execute_rows", "ema_decay"):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, getattr(recipe, name))
         if self.image_shift < 0:
@@ -134,6 +138,7 @@ class TrainConfig:
         unknown = sorted(set(data) - names)
         if unknown:
             raise PolicyError(f"unknown train-config keys {unknown}; keys: {', '.join(sorted(names))}")
+        data = {"ema_decay": 0.0, **data}  # saved before averaging existed: those runs kept none
         return cls(**{**data, "datasets": tuple(data["datasets"])})
 
     def resumed_with(self, given: dict[str, Any]) -> TrainConfig:

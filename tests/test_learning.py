@@ -185,7 +185,7 @@ def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monk
     (tmp_path / "runs" / ".wall-co-training-action-s3_probe" / "tokenizer").mkdir(parents=True)
     args = argparse.Namespace(
         steps=None, minutes=10.0, eval_every=5.0, preset="cpu", batch_size=16, seed=3, loss="action",
-        tokenizer=None, tokenizer_steps=300, lr=None, strategy="co-training",
+        tokenizer=None, tokenizer_steps=300, lr=None, strategy="co-training", ema_decay=None,
     )  # fmt: skip
 
     def flag(cmd, name):
@@ -199,3 +199,6 @@ def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monk
     assert (flag(cmd, "--tokenizer"), flag(cmd, "--tokenizer-steps")) == (None, "300")
     args.tokenizer = "shared/tokenizer"  # the ablations' one fit
     assert flag(learn_loop._train_command("wall", args, "data/ds", run), "--tokenizer") == "shared/tokenizer"
+    assert "--ema-decay" not in cmd  # the recipe's average
+    args.ema_decay = 0.0  # off, e.g. to score a run's own weights
+    assert flag(learn_loop._train_command("wall", args, "data/ds", run), "--ema-decay") == "0.0"

@@ -194,6 +194,10 @@ class Trainer:
     ) -> None:
         self.info = distributed.init_distributed(config.device)
         self.config, self.resume_from = resolve_run(config, resume, given or {})
+        if self.info.fsdp and self.config.ema_decay:
+            # Averaging FSDP shards is not written (nor testable on a CPU); such runs save plain weights.
+            print("train: FSDP runs keep no moving average of the weights; ema_decay set to 0", file=sys.stderr)
+            self.config = dataclasses.replace(self.config, ema_decay=0.0)
         self.run_dir = Path(self.config.out)
         self.progress = progress and self.info.is_main
         if self.resume_from is not None:
@@ -259,8 +263,6 @@ class Trainer:
         """Rank 0's moving average of the weights (every rank holds the same whole model without FSDP)."""
         if not self.config.ema_decay or not self.info.is_main:
             return None
-        if self.info.fsdp:
-            raise PolicyError("--ema-decay averages whole models; FSDP (multi-GPU) runs do not support it yet")
         ema = WeightEMA(self.model, self.config.ema_decay)
         if self.resume_from is not None:
             averaged = self.resume_from.averaged_dir

@@ -35,9 +35,11 @@ class Recipe:
 # tower learning from a few dozen demos otherwise memorises pixel positions. Rollouts of a small
 # model from scratch re-plan after 20 of a chunk's 30 rows: pot_lid_covering on 20 held-out layouts
 # scored 38.5 / 47.0 / 52.0 / 40.5% executing 5 / 10 / 20 / 30 rows of the same checkpoint.
-# From scratch, rollouts act with a 0.998 moving average of the weights: switch_pressing at training
-# seed 1 (2500 steps, 20 held-out layouts) scored 65.0 / 74.5% averaged against 55.0 / 66.5% for the
-# same run's own weights at steps 1875 / 2500. Fine-tuning keeps none: a 4B model's fp32 copy is 17 GB.
+# From scratch, rollouts act with a 0.998 moving average of the weights. On switch_pressing (2500
+# steps, 20 held-out layouts) it scored 47.0 / 65.0 / 74.5% against the same run's own weights'
+# 24.0 / 55.0 / 66.5% at steps 1250 / 1875 / 2500 (training seed 1), and 28.5 / 69.0 / 69.5% against
+# 17.5 / 40.0 / 72.5% (seed 2): far ahead before the cosine ends, a wash at its end. Fine-tuning keeps
+# none: a 4B model's fp32 copy is 17 GB.
 RECIPES = {
     "fine-tune": Recipe(lr=5e-5, freeze_embeddings=False, image_shift=0, execute_rows=None, ema_decay=0.0),
     "from-scratch": Recipe(lr=1e-3, freeze_embeddings=True, image_shift=4, execute_rows=20, ema_decay=0.998),

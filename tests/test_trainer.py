@@ -425,6 +425,14 @@ def test_ema_checkpoints_serve_the_average_and_resume_it(dataset, tmp_path, one_
     for key in averaged:
         torch.testing.assert_close(again[key], averaged[key], rtol=1e-5, atol=1e-6, msg=key)
 
+    # Fine-tuning from the run (its dir or a step) starts from the average, as its rollouts act with it.
+    from policy.model.weights_io import read_config
+    from policy.train.trainer import _init_model
+
+    for init in (whole, final.directory):
+        start = _init_model(init, read_config(final.averaged_dir), torch.device("cpu"))
+        torch.testing.assert_close(dict(start.named_parameters())[moved[0]].detach(), averaged[moved[0]])
+
     policy = load_policy(str(whole))
     state = np.zeros(final.meta["data_contract"]["state_dim"], dtype=np.float32)
     imgs = {c: np.zeros((32, 32, 3), np.uint8) for c in policy.cameras}

@@ -116,10 +116,11 @@ def build_model(
 
 
 def _init_model(path: Path, model_config: WallOSSConfig, device: torch.device) -> WallOSS:
+    from policy.inference.checkpoint_files import is_run_dir, resolve_checkpoint
     from policy.model.release import is_release_dir
 
-    if _is_train_checkpoint(path):  # the weights its policy acts with: the average, if it kept one
-        path = path / ckpt.read_json(path / ckpt.TRAINER_FILE)["model"]
+    if _is_train_checkpoint(path) or is_run_dir(path):  # the weights its policy acts with: the average, if kept
+        path = resolve_checkpoint(path).model_dir
     meta = path / "config.json"
     if not meta.is_file():
         raise PolicyError(

@@ -79,6 +79,9 @@ def test_config_validation_names_choices(tmp_path):
     with pytest.raises(PolicyError, match="lr: saved 0.0001, given 0.001"):
         saved.resumed_with({"lr": 1e-3})
     assert saved.resumed_with({"save_every": 7, "lr": 1e-4}).save_every == 7
+    assert saved.resumed_with({"out": "/moved/run"}).out == "/moved/run"  # a moved run resumes where it lies
+    with pytest.raises(PolicyError, match="choices: auto, on, off"):
+        TrainConfig(datasets=("x",), out=str(tmp_path), fsdp="maybe")
 
 
 def test_cli_maps_ablation_switches(tmp_path):
@@ -432,6 +435,63 @@ def test_ema_checkpoints_serve_the_average_and_resume_it(dataset, tmp_path, one_
     for init in (whole, final.directory):
         start = _init_model(init, read_config(final.averaged_dir), torch.device("cpu"))
         torch.testing.assert_close(dict(start.named_parameters())[moved[0]].detach(), averaged[moved[0]])
+
+    policy = load_policy(str(whole))
+    state = np.zeros(final.meta["data_contract"]["state_dim"], dtype=np.float32)
+    imgs = {c: np.zeros((32, 32, 3), np.uint8) for c in policy.cameras}
+    assert np.isfinite(policy.infer({"images": imgs, "state": state, "instruction": "sort"})["actions"]).all()
+
+
+@pytest.mark.timeout(600)
+def test_fsdp_on_cpu_saves_resumes_and_serves_the_average(dataset, tmp_path):
+    """FSDP2 on gloo is the path multi-GPU runs take: sharded weights, optimizer state and average."""
+    import shutil
+
+    from safetensors.torch import load_file
+
+    from policy.inference import load_policy
+
+    torchrun = Path(sys.executable).with_name("torchrun")
+
+    def run(out: Path, resume: bool = False) -> None:
+        argv = _args(dataset, out, 4, 2, batch_size=1, fsdp="on", device="cpu", ema_decay=0.9)
+        cmd = [str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "policy.train", *argv, "--no-progress"]
+        result = subprocess.run(
+            cmd + (["--resume"] if resume else []),
+            cwd=REPO,
+            env=subprocess_env(),
+            capture_output=True,
+            text=True,
+            timeout=280,
+        )
+        assert result.returncode == 0, result.stderr[-3000:]
+
+    whole = tmp_path / "whole"
+    run(whole)
+    final = ckpt.open_checkpoint(ckpt.latest_checkpoint(whole), world_size=2)
+    assert final.meta["train_config"]["fsdp"] == "on" and final.averaged_dir is not None
+    shards = [final.optimizer_state(r)["adamw"]["state"] for r in (0, 1)]
+    trained = load_file(str(final.model_dir / "model.safetensors"))
+    averaged = load_file(str(final.averaged_dir / "model.safetensors"))
+    assert averaged.keys() == trained.keys()
+    # Each rank saved its own shard of the optimizer state: the rows of a state add up to its parameter's.
+    index, state = next((i, s) for i, s in shards[0].items() if s["exp_avg"].dim() == 2)
+    rows = state["exp_avg"].shape[0] + shards[1][index]["exp_avg"].shape[0]
+    assert rows in {t.shape[0] for t in trained.values() if t.dim() == 2} and state["exp_avg"].shape[0] < rows
+    moved = [k for k in trained if not torch.equal(trained[k], averaged[k])]
+    assert moved and not [k for k in moved if "embed_tokens" in k]  # averaged, the frozen embedding kept
+
+    resumed = tmp_path / "moved"  # a copy of the run folder, elsewhere, killed after its step-2 save
+    shutil.copytree(whole, resumed)
+    shutil.rmtree(resumed / ckpt.CHECKPOINTS / "step_000004")
+    run(resumed, resume=True)
+    assert len(read_metrics(resumed / "metrics.jsonl")) == 4
+    again = ckpt.open_checkpoint(ckpt.latest_checkpoint(resumed))
+    assert again.step == 4 and again.meta["train_config"]["out"] == str(resumed)
+    for name, reference in (("model", trained), ("ema", averaged)):
+        folder = again.model_dir if name == "model" else again.averaged_dir
+        for key, value in load_file(str(folder / "model.safetensors")).items():
+            torch.testing.assert_close(value, reference[key], rtol=1e-5, atol=1e-6, msg=f"{name}: {key}")
 
     policy = load_policy(str(whole))
     state = np.zeros(final.meta["data_contract"]["state_dim"], dtype=np.float32)

@@ -14,6 +14,7 @@ from typing import Any
 
 from policy.errors import PolicyError
 from policy.train.config import TrainConfig
+from policy.train.distributed import FSDP_CHOICES
 
 # argparse dest -> TrainConfig field, for the options whose names differ
 _RENAMES = {"dataset": "datasets"}
@@ -91,6 +92,11 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--log-every", type=int, help="metrics line every K steps (default 1)")
     p.add_argument("--grad-share-every", type=int, help="gradient-share analysis every K steps (default 50; 0 off)")
     p.add_argument("--device", help="auto | cpu | cuda (default auto)")
+    p.add_argument(
+        "--fsdp",
+        choices=FSDP_CHOICES,
+        help="under torchrun, shard the model with FSDP2 (default auto: on GPUs; CPU runs replicate it)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.epilog = (
         "Recipes: without --init, training starts from scratch (lr 1e-3, the token embedding and tied LM "

@@ -12,6 +12,7 @@ from typing import Any, ClassVar
 
 from policy.config import FlowConfig, WallOSSConfig
 from policy.errors import PolicyError
+from policy.train.distributed import FSDP_CHOICES
 
 TOKENIZER_KINDS = ("rvq", "fast")
 INIT_STATS = ("release", "dataset")
@@ -74,6 +75,7 @@ class TrainConfig:
     log_every: int = 1
     grad_share_every: int = 50  # 0: off
     device: str = "auto"
+    fsdp: str = "auto"  # FSDP2 under torchrun: "auto" (on GPUs), "on", "off"
 
     RESUME_MAY_CHANGE: ClassVar[tuple[str, ...]] = ("save_every", "log_every", "grad_share_every", "device")
 
@@ -114,6 +116,8 @@ class TrainConfig:
             raise PolicyError(f"warmup_steps must lie in [0, steps={self.steps}], got {self.warmup_steps}")
         if self.init_stats not in INIT_STATS:
             raise PolicyError(f"unknown init_stats {self.init_stats!r}; choices: {', '.join(INIT_STATS)}")
+        if self.fsdp not in FSDP_CHOICES:
+            raise PolicyError(f"unknown fsdp mode {self.fsdp!r}; choices: {', '.join(FSDP_CHOICES)}")
         if self.flow_only and self.stop_gradient:
             raise PolicyError("--flow-only and --stop-gradient are separate ablations; pick one")
 
@@ -153,7 +157,9 @@ class TrainConfig:
         if clash:
             detail = ", ".join(f"{k}: saved {a!r}, given {b!r}" for k, (a, b) in clash.items())
             raise PolicyError(f"--resume continues the saved run; these options differ from it: {detail}")
-        return dataclasses.replace(self, **{k: v for k, v in given.items() if k in self.RESUME_MAY_CHANGE})
+        # ``out`` is where the run is now: a run folder that was moved resumes where it lies.
+        keep = (*self.RESUME_MAY_CHANGE, "out")
+        return dataclasses.replace(self, **{k: v for k, v in given.items() if k in keep})
 
     def model_config(self, base: WallOSSConfig) -> WallOSSConfig:
         """``base`` with this run's loss and ablation switches."""

@@ -4,7 +4,8 @@ torchrun sets RANK / WORLD_SIZE / LOCAL_RANK; without them the run is single-pro
 gloo and plain data parallelism (every rank holds the full model; ``TrainOptimizer`` averages the
 gradients and DMuon shards Muon's work). GPU runs use NCCL and FSDP2 ``fully_shard`` with a bf16
 ``MixedPrecisionPolicy``: FSDP's reduce-scatter is then the gradient sync, so the optimizer gets a
-one-rank group and does not average a second time.
+one-rank group and does not average a second time. ``fsdp="on"`` shards CPU runs the same way (gloo),
+which is how the FSDP path is tested without a GPU.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ class DistInfo:
     local_rank: int
     device: torch.device
     backend: str | None  # None: single process
+    shard: bool = False  # FSDP2 asked for (or chosen by "auto" on GPUs)
 
     @property
     def is_main(self) -> bool:
@@ -37,8 +39,8 @@ class DistInfo:
 
     @property
     def fsdp(self) -> bool:
-        """FSDP2 sharding: multi-process on GPUs."""
-        return self.distributed and self.device.type == "cuda"
+        """FSDP2 sharding: multi-process, on GPUs unless asked for on CPU."""
+        return self.distributed and self.shard
 
 
 def _env_int(name: str, default: int) -> int:
@@ -51,8 +53,16 @@ def _env_int(name: str, default: int) -> int:
         raise PolicyError(f"environment variable {name}={value!r} is not an integer") from None
 
 
-def init_distributed(device: str | None = None) -> DistInfo:
-    """Join torchrun's process group when launched by it; pick the device (``cuda:LOCAL_RANK`` or cpu)."""
+FSDP_CHOICES = ("auto", "on", "off")
+
+
+def init_distributed(device: str | None = None, fsdp: str = "auto") -> DistInfo:
+    """Join torchrun's process group when launched by it; pick the device (``cuda:LOCAL_RANK`` or cpu).
+
+    ``fsdp``: ``auto`` shards multi-GPU runs and replicates multi-process CPU runs; ``on`` / ``off`` force it.
+    """
+    if fsdp not in FSDP_CHOICES:
+        raise PolicyError(f"unknown fsdp mode {fsdp!r}; choices: {', '.join(FSDP_CHOICES)}")
     world = _env_int("WORLD_SIZE", 1)
     _env_int("RANK", 0)  # a malformed RANK fails here, with its name, not inside init_process_group
     local = _env_int("LOCAL_RANK", 0)
@@ -67,7 +77,8 @@ def init_distributed(device: str | None = None) -> DistInfo:
     backend = "nccl" if want_cuda else "gloo"
     if not dist.is_initialized():
         dist.init_process_group(backend=backend, device_id=dev if want_cuda else None)
-    return DistInfo(dist.get_rank(), dist.get_world_size(), local, dev, backend)
+    shard = fsdp == "on" or (fsdp == "auto" and want_cuda)
+    return DistInfo(dist.get_rank(), dist.get_world_size(), local, dev, backend, shard)
 
 
 def barrier(info: DistInfo) -> None:

@@ -5,7 +5,8 @@ average over the last few hundred steps is the usual smoother policy (diffusion-
 decay ramps up as ``min(decay, (1 + t) / (10 + t))`` so that the first steps' random weights fade fast.
 
 Only trainable floating-point parameters are averaged; frozen ones (the from-scratch token embedding)
-are the model's own. Whole (unsharded) models only: FSDP runs refuse ``ema_decay`` in the trainer.
+are the model's own. Under FSDP each parameter is a sharded DTensor and so is its average: every rank
+averages its own shard, and the trainer gathers the whole average when it saves.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from contextlib import contextmanager
 
 import torch
 from torch import nn
+from torch.distributed.tensor import DTensor, distribute_tensor
 
 from policy.errors import PolicyError
 
@@ -57,11 +59,15 @@ class WeightEMA:
 
     @torch.no_grad()
     def load_from(self, averaged: nn.Module, updates: int) -> None:
-        """Resume: ``averaged`` is the checkpoint's averaged model, built with the same parameter names."""
+        """Resume: ``averaged`` is the checkpoint's (whole) averaged model, with the same parameter names.
+        Under FSDP every rank calls this, in step."""
         params = dict(averaged.named_parameters())
         missing = [n for n in self.names if n not in params]
         if missing:
             raise PolicyError(f"the saved averaged model lacks {len(missing)} trained parameters, e.g. {missing[:3]}")
         for name, tensor in zip(self.names, self.shadow, strict=True):
-            tensor.copy_(params[name].detach().float())
+            whole = params[name].detach().float()
+            if isinstance(tensor, DTensor):  # every rank loaded the whole average: keep this rank's shard
+                whole = distribute_tensor(whole.to(tensor.device), tensor.device_mesh, tensor.placements)
+            tensor.copy_(whole)
         self.updates = updates

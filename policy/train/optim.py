@@ -27,6 +27,7 @@ from policy.train.dmuon import DMuon
 from policy.train.groups import ParamsLike, as_param_groups, check_disjoint, flat_params
 from policy.train.muon_runtime import LocalMuon, MuonRuntime, ReplicatedMuon, local_sq_norm, zero_grads
 from policy.train.schedule import WarmupCosine, build_schedulers
+from policy.train.state_io import reshard_optimizer_state_
 
 MUON_RUNTIMES: dict[str, Callable[..., MuonRuntime]] = {
     "local": LocalMuon,  # single process
@@ -156,6 +157,8 @@ class TrainOptimizer:
             raise PolicyError(f"optimizer state lacks {sorted(missing)}; keys: {sorted(state)}")
         self.muon.load_state_dict(state["muon"])
         self.adamw.load_state_dict(state["adamw"])
+        for optimizer in self.optimizers:  # FSDP: the saved shards become sharded state again
+            reshard_optimizer_state_(optimizer)
 
 
 def build_optimizer(

@@ -4,7 +4,8 @@ A nested state (dicts, lists, tuples, numbers, strings, None, tensors) is split 
 ``{name: tensor}`` map for ``safetensors`` and a JSON-able skeleton in which each tensor is
 replaced by ``{"__tensor__": name}``. Tuples are kept as ``{"__tuple__": [...]}`` and int dict
 keys (torch numbers optimizer state by int) as ``{"__intkeys__": {...}}`` so loading gives back
-exactly what ``load_state_dict`` expects.
+exactly what ``load_state_dict`` expects. A sharded (FSDP) tensor is stored as this rank's shard;
+:func:`reshard_optimizer_state_` wraps it like its parameter again after loading.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import Any
 
 import torch
 from safetensors.torch import load_file, save_file
+from torch.distributed.tensor import DTensor
 
 from policy.errors import PolicyError
 
@@ -23,6 +25,8 @@ def split_state(state: Any) -> tuple[dict[str, torch.Tensor], Any]:
     tensors: dict[str, torch.Tensor] = {}
 
     def walk(node: Any, path: str) -> Any:
+        if isinstance(node, DTensor):
+            node = node.to_local()  # each rank saves its own file: its shard is its state
         if isinstance(node, torch.Tensor):
             tensors[path] = node.detach().contiguous().cpu()
             return {"__tensor__": path}
@@ -62,6 +66,33 @@ def join_state(tensors: dict[str, torch.Tensor], skeleton: Any) -> Any:
         return node
 
     return walk(skeleton)
+
+
+def reshard_optimizer_state_(optimizer: torch.optim.Optimizer) -> None:
+    """After ``load_state_dict``: the state of a sharded parameter was saved as this rank's shard, and
+    torch loads it as a plain tensor; wrap it in the parameter's layout again (scalars such as
+    ``step`` stay plain, as the optimizer made them)."""
+    for group in optimizer.param_groups:
+        for param in group["params"]:
+            if not isinstance(param, DTensor):
+                continue
+            state = optimizer.state.get(param, {})
+            local = param.to_local()
+            for key, value in state.items():
+                if isinstance(value, torch.Tensor) and not isinstance(value, DTensor) and value.dim() > 0:
+                    if value.shape != local.shape:
+                        raise PolicyError(
+                            f"optimizer state {key!r} has shape {tuple(value.shape)}; this rank's shard of its "
+                            f"parameter is {tuple(local.shape)} (resume with the world size that saved it)"
+                        )
+                    state[key] = DTensor.from_local(
+                        value,
+                        param.device_mesh,
+                        param.placements,
+                        run_check=False,
+                        shape=param.shape,
+                        stride=param.stride(),
+                    )
 
 
 def save_state(state: Any, stem: Path) -> tuple[Path, Path]:

@@ -193,12 +193,8 @@ class Trainer:
     def __init__(
         self, config: TrainConfig, resume: bool = False, given: dict[str, Any] | None = None, progress: bool = True
     ) -> None:
-        self.info = distributed.init_distributed(config.device)
         self.config, self.resume_from = resolve_run(config, resume, given or {})
-        if self.info.fsdp and self.config.ema_decay:
-            # Averaging FSDP shards is not written (nor testable on a CPU); such runs save plain weights.
-            print("train: FSDP runs keep no moving average of the weights; ema_decay set to 0", file=sys.stderr)
-            self.config = dataclasses.replace(self.config, ema_decay=0.0)
+        self.info = distributed.init_distributed(self.config.device, self.config.fsdp)
         self.run_dir = Path(self.config.out)
         self.progress = progress and self.info.is_main
         if self.resume_from is not None:
@@ -261,8 +257,9 @@ class Trainer:
         self.weights = term_weights(self.model.config.loss)
 
     def _ema(self) -> WeightEMA | None:
-        """Rank 0's moving average of the weights (every rank holds the same whole model without FSDP)."""
-        if not self.config.ema_decay or not self.info.is_main:
+        """The moving average of the weights: rank 0's without FSDP (every rank holds the same whole
+        model), each rank's own shard of it with FSDP."""
+        if not self.config.ema_decay or not (self.info.is_main or self.info.fsdp):
             return None
         ema = WeightEMA(self.model, self.config.ema_decay)
         if self.resume_from is not None:
@@ -346,38 +343,56 @@ class Trainer:
             plan.prepare()
         distributed.barrier(self.info)
         ckpt.save_rank_files(plan.tmp, self.info.rank, self.optimizer.state_dict(), self.stream.state_dict())
+        model, averaged = self._whole_models()
         if self.info.is_main:
             ckpt.save_main_files(
                 plan.tmp,
                 step,
                 self.info.world_size,
-                self._save_model,
+                lambda directory: self._write_model(model, directory),
                 self.schedulers,
                 self.config.to_dict(),
                 lambda path: save_stats(self.training_set.stats, path),
                 self.tokenizer.save,
                 {**self.training_set.contract(), "execute_rows": self.config.execute_rows},
-                self._save_averaged if self.ema is not None else None,
+                (lambda directory: self._write_averaged(averaged, directory)) if self.ema is not None else None,
             )
         distributed.barrier(self.info)
         final = plan.commit() if self.info.is_main else plan.final
         distributed.barrier(self.info)
         return final
 
-    def _save_model(self, directory: Path) -> None:
-        if self.info.fsdp:
-            from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict
+    def _whole_models(self) -> tuple[WallOSS | None, WallOSS | None]:
+        """The trained and the averaged model to save, whole, on rank 0.
 
-            full = get_model_state_dict(self.model, options=StateDictOptions(full_state_dict=True, cpu_offload=True))
+        Without FSDP that is the model itself (the average is swapped in when written). FSDP gathers
+        each from the shards: a collective, so every rank calls this.
+        """
+        if not self.info.fsdp:
+            return self.model, None
+        model = self._gathered()
+        if self.ema is None:
+            return model, None
+        with self.ema.swapped_into(self.model):
+            return model, self._gathered()
+
+    def _gathered(self) -> WallOSS | None:
+        from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict
+
+        full = get_model_state_dict(self.model, options=StateDictOptions(full_state_dict=True, cpu_offload=True))
+        if not self.info.is_main:
+            return None
+        with torch.random.fork_rng(devices=[]):  # building draws init weights: keep the run's noise stream
             plain = WallOSS.build(self.model.config, device="cpu")
-            plain.load_state_dict(full)
-            for name in ("text_tokenizer", "release_config", "release_processors", "release_files"):
-                setattr(plain, name, getattr(self.model, name, None))  # what a release brought, saved with it
-        else:
-            plain = self.model
-        self._write_model(plain, directory)
+        plain.load_state_dict(full)
+        for name in ("text_tokenizer", "release_config", "release_processors", "release_files"):
+            setattr(plain, name, getattr(self.model, name, None))  # what a release brought, saved with it
+        return plain
 
-    def _save_averaged(self, directory: Path) -> None:
+    def _write_averaged(self, gathered: WallOSS | None, directory: Path) -> None:
+        if gathered is not None:
+            self._write_model(gathered, directory)
+            return
         with self.ema.swapped_into(self.model) as averaged:
             self._write_model(averaged, directory)
 

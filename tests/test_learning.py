@@ -170,6 +170,13 @@ def test_learn_loop_smoke_trains_wall_and_act_and_evaluates_both(tmp_path):
         assert curve and curve[-1]["step"] >= 1 and 0.0 <= curve[-1]["progress"] <= 100.0
         assert curve[-1]["chunks"]["executed"] + curve[-1]["chunks"]["rejected"] >= 1
     assert "held-out progress" in proc.stdout and (tmp_path / "root" / "learning_curve.png").stat().st_size > 1000
+    # The offline action error reads both kinds of checkpoint (it used to need a Wall-OSS model).
+    from app.rollouts.offline_error import offline_error
+
+    data = tmp_path / "root" / "data" / "aloha_switch_pressing"
+    for policy in ("wall", "act"):
+        errors = offline_error(report["results"][policy]["run"], str(data), episodes=1, every=20)
+        assert errors["frames"] >= 1 and np.isfinite(errors["rows"]["position_mm"]["median"]).all()
 
 
 def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monkeypatch):

@@ -33,6 +33,18 @@ def row_errors(pred: np.ndarray, true: np.ndarray) -> dict[str, np.ndarray]:
     return {"position_mm": np.stack(pos, 1), "rotation_deg": np.stack(rot, 1), "gripper": np.stack(grip, 1)}
 
 
+def _chunk_config(policy, sources):
+    """The config whose chunks the policy was trained on: a Wall-OSS model's own, or for a LeRobot
+    policy (ACT) the one ``policy.train.baseline`` builds its chunks with."""
+    model = getattr(policy, "model", None)
+    if model is not None:
+        return model.config
+    from policy.config import WallOSSConfig
+    from policy.train.data import common_fps
+
+    return WallOSSConfig.preset("debug").with_fps(common_fps(sources))
+
+
 def offline_error(checkpoint: str, dataset: str, episodes: int = 4, every: int = 10, seed: int = 0) -> dict[str, Any]:
     """Run the checkpoint on every ``every``-th frame of the first ``episodes`` episodes of ``dataset``."""
     import torch
@@ -45,8 +57,7 @@ def offline_error(checkpoint: str, dataset: str, episodes: int = 4, every: int =
         raise AppError(f"--every and --episodes must be >= 1, got {every} and {episodes}")
     policy = load_policy(checkpoint)
     sources = open_sources([dataset])
-    model_cfg = policy.model.config
-    tset = TrainingSet(sources, model_cfg, PipelineConfig(train=False))  # raw chunks only: its own stats do
+    tset = TrainingSet(sources, _chunk_config(policy, sources), PipelineConfig(train=False))  # raw chunks only
     src = sources[0]
     per_row: dict[str, list[np.ndarray]] = {"position_mm": [], "rotation_deg": [], "gripper": []}
     frames = 0

@@ -343,55 +343,61 @@ class Trainer:
             plan.prepare()
         distributed.barrier(self.info)
         ckpt.save_rank_files(plan.tmp, self.info.rank, self.optimizer.state_dict(), self.stream.state_dict())
-        model, averaged = self._whole_models()
+        trained, averaged = self._gathered_weights()
+        plain = self._plain_copy() if trained is not None else None  # FSDP: one whole model, written twice
         if self.info.is_main:
             ckpt.save_main_files(
                 plan.tmp,
                 step,
                 self.info.world_size,
-                lambda directory: self._write_model(model, directory),
+                lambda directory: self._write_model(self._holding(plain, trained), directory),
                 self.schedulers,
                 self.config.to_dict(),
                 lambda path: save_stats(self.training_set.stats, path),
                 self.tokenizer.save,
                 {**self.training_set.contract(), "execute_rows": self.config.execute_rows},
-                (lambda directory: self._write_averaged(averaged, directory)) if self.ema is not None else None,
+                (lambda directory: self._write_averaged(plain, averaged, directory)) if self.ema is not None else None,
             )
         distributed.barrier(self.info)
         final = plan.commit() if self.info.is_main else plan.final
         distributed.barrier(self.info)
         return final
 
-    def _whole_models(self) -> tuple[WallOSS | None, WallOSS | None]:
-        """The trained and the averaged model to save, whole, on rank 0.
-
-        Without FSDP that is the model itself (the average is swapped in when written). FSDP gathers
-        each from the shards: a collective, so every rank calls this.
-        """
+    def _gathered_weights(self) -> tuple[dict[str, torch.Tensor] | None, dict[str, torch.Tensor] | None]:
+        """FSDP: the trained and the averaged weights, gathered whole on rank 0 (a collective, so every
+        rank calls this). Without FSDP, or on other ranks, (None, None): the model itself is written."""
         if not self.info.fsdp:
-            return self.model, None
-        model = self._gathered()
-        if self.ema is None:
-            return model, None
-        with self.ema.swapped_into(self.model):
-            return model, self._gathered()
-
-    def _gathered(self) -> WallOSS | None:
+            return None, None
         from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict
 
-        full = get_model_state_dict(self.model, options=StateDictOptions(full_state_dict=True, cpu_offload=True))
-        if not self.info.is_main:
-            return None
+        def gather() -> dict[str, torch.Tensor] | None:
+            options = StateDictOptions(full_state_dict=True, cpu_offload=True)
+            full = get_model_state_dict(self.model, options=options)
+            return full if self.info.is_main else None
+
+        trained = gather()
+        if self.ema is None:
+            return trained, None
+        with self.ema.swapped_into(self.model):
+            return trained, gather()
+
+    def _plain_copy(self) -> WallOSS:
         with torch.random.fork_rng(devices=[]):  # building draws init weights: keep the run's noise stream
             plain = WallOSS.build(self.model.config, device="cpu")
-        plain.load_state_dict(full)
         for name in ("text_tokenizer", "release_config", "release_processors", "release_files"):
             setattr(plain, name, getattr(self.model, name, None))  # what a release brought, saved with it
         return plain
 
-    def _write_averaged(self, gathered: WallOSS | None, directory: Path) -> None:
-        if gathered is not None:
-            self._write_model(gathered, directory)
+    def _holding(self, plain: WallOSS | None, weights: dict[str, torch.Tensor] | None) -> WallOSS:
+        """The model to write: this one, or (FSDP) the plain copy loaded with the gathered weights."""
+        if plain is None:
+            return self.model
+        plain.load_state_dict(weights)
+        return plain
+
+    def _write_averaged(self, plain: WallOSS | None, weights: dict[str, torch.Tensor] | None, directory: Path) -> None:
+        if plain is not None:
+            self._write_model(self._holding(plain, weights), directory)
             return
         with self.ema.swapped_into(self.model) as averaged:
             self._write_model(averaged, directory)

@@ -67,7 +67,10 @@ def add_floor_and_lights(spec: mujoco.MjSpec) -> None:
         width=256,
         height=256,
     )
-    mat = spec.add_material(name="floor_mat", texrepeat=[6, 6], reflectance=0.05)
+    # No reflectance: a reflective plane makes MuJoCo draw the whole scene a second time, mirrored, for
+    # every camera and frame (17 -> 11 ms a 224² view on the software rasteriser), and at 0.05 the
+    # reflection was all but invisible.
+    mat = spec.add_material(name="floor_mat", texrepeat=[6, 6], reflectance=0.0)
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_tex"
     spec.worldbody.add_geom(
         name="floor",

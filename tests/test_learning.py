@@ -13,7 +13,8 @@ import pytest
 import torch
 from train_fixtures import subprocess_env, tiny_dataset
 
-from app.rollouts.offline_error import row_errors
+from app.errors import AppError
+from app.rollouts.offline_error import layout_spread, row_errors
 from policy.data.augment import random_shift
 from policy.train.config import RECIPES, TrainConfig
 from sim import action_space as A
@@ -141,6 +142,22 @@ def test_row_errors_measure_millimetres_degrees_and_opening():
 
 
 @pytest.mark.timeout(400)
+def test_layout_spread_tells_a_blind_policy_from_one_that_follows_the_layout():
+    rng = np.random.default_rng(0)
+    recorded = rng.normal(0.0, 0.05, (8, 4, 2, 3))  # (frames, rows, arms, xyz): 5 cm apart per axis
+    recorded[:, 0] = 0.0  # every chunk starts where the robot is
+    blind = np.broadcast_to(recorded.mean(0), recorded.shape) + rng.normal(0.0, 1e-4, recorded.shape)
+    follows = recorded + rng.normal(0.0, 0.005, recorded.shape)
+    b, f = layout_spread(blind, recorded), layout_spread(follows, recorded)
+    assert b["predicted_mm"][1:].max() < 1.0 < 50.0 < b["recorded_mm"][1:].min()
+    assert abs(b["correlation"][1:]).max() < 0.5 < 0.95 < f["correlation"][1:].min()
+    np.testing.assert_allclose(f["predicted_mm"][1:], f["recorded_mm"][1:], rtol=0.1)
+    assert np.isnan(b["correlation"][0])  # nothing to correlate with
+    padded = recorded.copy()
+    padded[0, 3] = np.nan  # a row past the episode's end
+    assert np.isfinite(layout_spread(follows, padded)["correlation"][1:]).all()
+
+
 def test_learn_loop_smoke_trains_wall_and_act_and_evaluates_both(tmp_path):
     """The benchmark end to end in seconds: 1 demo, a few steps of each policy, held-out rollouts."""
     out = tmp_path / "ll.json"
@@ -177,6 +194,11 @@ def test_learn_loop_smoke_trains_wall_and_act_and_evaluates_both(tmp_path):
     for policy in ("wall", "act"):
         errors = offline_error(report["results"][policy]["run"], str(data), episodes=1, every=20)
         assert errors["frames"] >= 1 and np.isfinite(errors["rows"]["position_mm"]["median"]).all()
+    # --first 1 scores the episode's start alone, the one frame where only the cameras show the layout.
+    starts = offline_error(report["results"]["act"]["run"], str(data), episodes=1, every=1, first=1)
+    assert starts["frames"] == 1 and starts["first"] == 1
+    with pytest.raises(AppError, match="--first"):
+        offline_error(report["results"]["act"]["run"], str(data), first=0)
 
 
 def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monkeypatch):

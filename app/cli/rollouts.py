@@ -54,7 +54,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_offline_error(args: argparse.Namespace) -> int:
     from app.rollouts import format_errors, offline_error
 
-    report = offline_error(args.checkpoint, args.dataset, args.episodes, args.every)
+    report = offline_error(args.checkpoint, args.dataset, args.episodes, args.every, first=args.first)
     print(format_errors(report))
     if args.json:
         from pathlib import Path
@@ -153,6 +153,13 @@ def add_offline_error_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--dataset", required=True, help="a recorded dataset (e.g. the training data, or held-out demos)")
     p.add_argument("--episodes", type=int, default=4, help="its first N episodes")
     p.add_argument("--every", type=int, default=10, help="every K-th frame of each")
+    p.add_argument(
+        "--first",
+        type=int,
+        default=None,
+        metavar="K",
+        help="only each episode's first K frames (1: episode starts, where only the cameras show the layout)",
+    )
     p.add_argument("--json", default=None, metavar="OUT")
     p.set_defaults(func=cmd_offline_error)
     return p

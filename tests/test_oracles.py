@@ -100,3 +100,34 @@ def test_oracle_configs_fail_clearly(capsys):
         EvalConfig(checkpoint=None, tasks=(TASK,))
     assert cli_main(["eval", "--oracle", "replay", "--episodes", "1"]) == 2
     assert "needs --dataset" in capsys.readouterr().err
+
+
+def test_replay_past_the_demos_end_holds_its_last_target(tmp_path):
+    """Re-anchoring the last chunk on each new pose walked the arm away by its tracking error per re-plan."""
+    from app.rollouts.engine import Rollout, RolloutConfig
+    from app.rollouts.oracles import ReplayOracle, replay_episodes
+    from app.rollouts.policy_worker import ThreadPolicy
+    from collection import record_demos
+    from sim import action_space as A
+
+    demos = record_demos(
+        TASK, "aloha", 1, tmp_path, seed=11, image_size=SIZE, progress=False, max_frames=20, vcodec="h264"
+    )
+    tset, rows = replay_episodes(demos["dataset"])
+    traj, n = tset.trajectory(0), rows[0]["frames"]
+    env = sim.make_env("aloha", TASK, seed=11, image_size=SIZE)
+    offsets = []  # (2,) mm from the demo's last target, per tick after the demo
+
+    def on_frame(_, target) -> None:
+        if env.frame >= n + 5:
+            pos = np.stack([target.arms[a].pos for a in A.ARMS])
+            offsets.append(np.linalg.norm(pos - traj.target_pos[-1], axis=1) * 1e3)
+
+    policy = ThreadPolicy(ReplayOracle(tset, 0, env))
+    try:
+        cfg = RolloutConfig(clock="virtual", smooth=False, latency_s=0.034, max_steps=n + 120)
+        Rollout(env, policy, cfg, on_frame=on_frame).run()
+    finally:
+        policy.close()
+        env.close()
+    assert len(offsets) > 100 and np.max(offsets) < 10.0, np.max(offsets)

@@ -116,10 +116,15 @@ class ReplayOracle:
         }
 
     def infer(self, obs: dict) -> dict[str, Any]:
+        from policy.data import hold_chunk
         from policy.inference.policy import unnormalize_chunk
 
-        frame = min(self.env.frame, self.length - 1)  # past the demo's end: keep its last chunk (holds)
-        normed, _, _ = self.set.normalized_chunk(self.episode, frame)
+        if self.env.frame >= self.length:  # past the demo's end: hold its last target
+            pose = self.env.controller.current_pose()
+            pos, rot = (np.stack([pose[arm][i] for arm in A.ARMS]) for i in (0, 1))  # (2, 3), (2, 3, 3)
+            chunk = hold_chunk(self.set.trajectory(self.episode), pos, rot, self.horizon)
+            return {"actions": chunk.astype(np.float32), "timing": {"infer_ms": 0.0}}
+        normed, _, _ = self.set.normalized_chunk(self.episode, self.env.frame)
         return {"actions": unnormalize_chunk(normed, self.stats), "timing": {"infer_ms": 0.0}}
 
     def answer(self, images, question: str, max_new_tokens: int = 64) -> dict:

@@ -10,6 +10,7 @@ from policy.data.chunks import (
     chunk_to_absolute,
     frame_actions,
     from_relative_actions,
+    hold_chunk,
 )
 from policy.data.mapping import ArmFields, IndexField, PoseField, SourceMapping, wall_studio_mapping
 from policy.data.normalize import NormStats, compute_stats, load_stats, normalize, save_stats, unnormalize
@@ -52,6 +53,7 @@ __all__ = [
     "compute_stats",
     "filter_stationary",
     "frame_actions",
+    "hold_chunk",
     "from_relative_actions",
     "largest_remainder",
     "load_stats",

@@ -109,6 +109,17 @@ def action_chunk(traj: Trajectory, t: int, horizon: int) -> tuple[np.ndarray, np
     return _pack(traj, frames, pos, rot), steps < n
 
 
+def hold_chunk(traj: Trajectory, ee_pos: np.ndarray, ee_rot: np.ndarray, horizon: int) -> np.ndarray:
+    """(H, 26) rows that all hold the episode's last target, relative to the pose ``ee_pos`` (2, 3) /
+    ``ee_rot`` (2, 3, 3). Past an episode's end its last chunk would not hold: that chunk is relative
+    to the last frame's pose, so re-anchoring it on each new pose moves the arm by the last frame's
+    tracking error at every re-plan."""
+    last = np.full(horizon, len(traj) - 1)
+    pos = np.broadcast_to(traj.target_pos[-1] - ee_pos, (horizon, 2, 3))
+    rot = np.broadcast_to(traj.target_rot[-1] @ np.swapaxes(ee_rot, -1, -2), (horizon, 2, 3, 3))
+    return _pack(traj, last, pos, rot)
+
+
 def frame_actions(traj: Trajectory) -> np.ndarray:
     """(T, 26) each frame's own relative action (a chunk's first row, for every frame)."""
     frames = np.arange(len(traj))

@@ -13,7 +13,7 @@ from collection import EpisodeAnnotation, Recorder, RubricMark, Segment
 from collection.from_env import observe, schema_from_env
 from policy.config import WallOSSConfig
 from policy.data.bridge import BridgeGenerator, body_geoms, model_image_size, project, scene_objects
-from policy.data.chunks import action_chunk, chunk_to_absolute, frame_actions
+from policy.data.chunks import action_chunk, chunk_to_absolute, frame_actions, hold_chunk
 from policy.data.mapping import SourceMapping, wall_studio_mapping
 from policy.data.normalize import load_stats, normalize, unnormalize
 from policy.data.pipeline import ACTION_STATS, PipelineConfig, TrainingSet, WallDataset, make_loader
@@ -186,6 +186,18 @@ def test_chunk_targets_match_commanded_absolute_targets(source, ours):
                 np.testing.assert_allclose(chunk[~valid], np.repeat(chunk[valid][-1:], (~valid).sum(), 0))
             assert np.all(chunk[:, ~traj.dof_mask] == 0)  # aloha: base, lift, head masked
         np.testing.assert_allclose(frame_actions(traj), source.column("action", ep) * traj.dof_mask, atol=1e-6)
+
+
+def test_hold_chunk_aims_every_row_at_the_last_target_from_any_pose(source):
+    traj = source.trajectory(0)
+    pose_pos = traj.ee_pos[0] + np.array([0.03, -0.02, 0.01])  # anywhere but the last frame's pose
+    pose_rot = traj.ee_rot[0]
+    chunk = hold_chunk(traj, pose_pos, pose_rot, 7)
+    assert chunk.shape == (7, A.ACTION_DIM) and np.all(chunk == chunk[:1])
+    pos, rot = chunk_to_absolute(chunk, pose_pos, pose_rot)
+    np.testing.assert_allclose(pos, np.broadcast_to(traj.target_pos[-1], pos.shape), atol=1e-6)
+    np.testing.assert_allclose(rot, np.broadcast_to(traj.target_rot[-1], rot.shape), atol=1e-6)
+    assert np.all(chunk[:, A.BASE_VEL] == 0) and np.all(chunk[:, ~traj.dof_mask] == 0)
 
 
 def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):

@@ -117,7 +117,9 @@ def hold_chunk(traj: Trajectory, ee_pos: np.ndarray, ee_rot: np.ndarray, horizon
     last = np.full(horizon, len(traj) - 1)
     pos = np.broadcast_to(traj.target_pos[-1] - ee_pos, (horizon, 2, 3))
     rot = np.broadcast_to(traj.target_rot[-1] @ np.swapaxes(ee_rot, -1, -2), (horizon, 2, 3, 3))
-    return _pack(traj, last, pos, rot)
+    out = _pack(traj, last, pos, rot)
+    out[:, BASE_VEL] = 0.0  # holding still: a last frame that drove the base must not keep driving it
+    return out
 
 
 def frame_actions(traj: Trajectory) -> np.ndarray:

@@ -181,9 +181,9 @@ def _worker(rank: int, world: int, port: int, out: str) -> None:
             model.load_state_dict(saved["params"])
             train(model, runtime, range(RESUME_AT, STEPS), rank, world, state=saved)
             save_state({"params": params_of(model)}, out_dir / f"{runtime}_resumed_r{rank}")
-        # Neither rank tears its group down while the other may still be talking to it: a rank that
-        # destroyed its gloo group early aborted its peer (SIGABRT, "terminate called without an
-        # active exception") in one suite run.
+        # Neither rank tears its group down while the other may still be talking to it. One suite run
+        # lost a rank to SIGABRT ("terminate called without an active exception"), which is how gloo
+        # fails when a peer's group goes away mid-operation; where in the run it happened was not caught.
         dist.barrier()
     finally:
         dist.destroy_process_group()

@@ -189,7 +189,14 @@ def test_chunk_targets_match_commanded_absolute_targets(source, ours):
 
 
 def test_hold_chunk_aims_every_row_at_the_last_target_from_any_pose(source):
+    import dataclasses
+
+    # Unmask the base and give it a last velocity, so the hold's zero base velocity is checked (aloha's
+    # own mask would zero it whatever hold_chunk did).
     traj = source.trajectory(0)
+    traj = dataclasses.replace(
+        traj, dof_mask=np.ones_like(traj.dof_mask), base_velocity=np.full_like(traj.base_velocity, 0.2)
+    )
     pose_pos = traj.ee_pos[0] + np.array([0.03, -0.02, 0.01])  # anywhere but the last frame's pose
     pose_rot = traj.ee_rot[0]
     chunk = hold_chunk(traj, pose_pos, pose_rot, 7)
@@ -197,7 +204,9 @@ def test_hold_chunk_aims_every_row_at_the_last_target_from_any_pose(source):
     pos, rot = chunk_to_absolute(chunk, pose_pos, pose_rot)
     np.testing.assert_allclose(pos, np.broadcast_to(traj.target_pos[-1], pos.shape), atol=1e-6)
     np.testing.assert_allclose(rot, np.broadcast_to(traj.target_rot[-1], rot.shape), atol=1e-6)
-    assert np.all(chunk[:, A.BASE_VEL] == 0) and np.all(chunk[:, ~traj.dof_mask] == 0)
+    assert np.all(chunk[:, A.BASE_VEL] == 0)
+    masked = source.trajectory(0)  # aloha: base, lift and head masked
+    assert np.all(hold_chunk(masked, pose_pos, pose_rot, 7)[:, ~masked.dof_mask] == 0)
 
 
 def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):

@@ -10,6 +10,10 @@ the target is the chunk row one tick ahead with the chunk's own finite-differenc
 (clamped below the limit: ruckig rejects target velocities beyond it), then
 ``otg.update(inp, out); out.pass_to_input(inp)``: a jerk-limited motion that follows the chunk.
 
+Each coordinate follows its own row on its own (``Synchronization.No``). Ruckig's default makes
+every coordinate arrive together, at the pace of the slowest: a gripper closing mid-motion (every
+grasp) held the arm back by up to ~60 mm (``test_a_gripper_closing_mid_motion_does_not_hold_the_arm_back``).
+
 The rotation coordinates are ``r = log(R R_ref^T)``. When a chunk starts, ``R_ref`` is moved to the
 current smoothed orientation (``r = 0``) and the rotational velocity / acceleration are re-expressed
 with the SO(3) left Jacobian (``omega = J_l(r) r_dot``), so coordinates stay small and continuous
@@ -46,7 +50,9 @@ class ExecutorLimits:
     # raw); at these limits both score 100% (benchmarks/oracles.py --replay). Seams stay jerk-limited.
     position: AxisLimits = field(default_factory=lambda: AxisLimits(1.0, 20.0, 1000.0))  # EE xyz [m]
     rotation: AxisLimits = field(default_factory=lambda: AxisLimits(4.0, 60.0, 3000.0))  # EE rotation [rad]
-    gripper: AxisLimits = field(default_factory=lambda: AxisLimits(3.0, 40.0, 800.0))  # opening [1]
+    # The scripted experts step their gripper (the fingers' actuator sets how fast they close); at
+    # (3, 40, 800) the smoothed opening took ~10 ticks to close and grasps slipped.
+    gripper: AxisLimits = field(default_factory=lambda: AxisLimits(12.0, 160.0, 3200.0))  # opening [1]
     lift: AxisLimits = field(default_factory=lambda: AxisLimits(0.3, 2.0, 40.0))  # [m]
     head: AxisLimits = field(default_factory=lambda: AxisLimits(2.0, 15.0, 300.0))  # [rad]
     base_linear: AxisLimits = field(default_factory=lambda: AxisLimits(0.5, 1.5, 20.0))  # [m/s] ...
@@ -99,6 +105,7 @@ class ChunkExecutor:
         self.otg = ruckig.Ruckig(NPOS, self.dt)
         self.inp, self.out = ruckig.InputParameter(NPOS), ruckig.OutputParameter(NPOS)
         self.inp.max_velocity, self.inp.max_acceleration, self.inp.max_jerk = (list(x) for x in limits.position_dofs())
+        self.inp.synchronization = ruckig.Synchronization.No
         self._vmax = limits.position_dofs()[0] * VELOCITY_MARGIN
         self.base_otg = ruckig.Ruckig(3, self.dt)
         self.base_inp, self.base_out = ruckig.InputParameter(3), ruckig.OutputParameter(3)

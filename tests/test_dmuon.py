@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import socket
 import time
 from pathlib import Path
@@ -135,9 +136,13 @@ def params_of(model: nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in model.state_dict().items()}
 
 
-def _worker(rank: int, world: int, port: int, out: str) -> None:
+def _worker(rank: int, world: int, out: str) -> None:
+    faulthandler.enable(all_threads=True)  # a native abort prints where each thread was
     torch.set_num_threads(1)
-    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    # A file store in the run's own folder: no TCP store served by rank 0 for the other rank to outlive
+    # at teardown, and no free port to race other tests for.
+    store = f"file://{Path(out) / 'rendezvous'}"
+    dist.init_process_group("gloo", init_method=store, rank=rank, world_size=world)
     try:
         out_dir = Path(out)
         for runtime in ("dmuon", "replicated"):
@@ -181,9 +186,9 @@ def _worker(rank: int, world: int, port: int, out: str) -> None:
             model.load_state_dict(saved["params"])
             train(model, runtime, range(RESUME_AT, STEPS), rank, world, state=saved)
             save_state({"params": params_of(model)}, out_dir / f"{runtime}_resumed_r{rank}")
-        # Neither rank tears its group down while the other may still be talking to it. One suite run
-        # lost a rank to SIGABRT ("terminate called without an active exception"), which is how gloo
-        # fails when a peer's group goes away mid-operation; where in the run it happened was not caught.
+        # Neither rank tears its group down while the other may still be talking to it. Two suite runs
+        # (with a TCP store) lost a rank to SIGABRT, "terminate called without an active exception",
+        # after every result file above was written: at teardown. 47 runs outside the suite did not.
         dist.barrier()
     finally:
         dist.destroy_process_group()
@@ -198,7 +203,7 @@ def _free_port() -> int:
 @pytest.fixture(scope="module")
 def two_rank_results(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("dmuon")
-    ctx = mp.start_processes(_worker, args=(2, _free_port(), str(out)), nprocs=2, join=False, start_method="spawn")
+    ctx = mp.start_processes(_worker, args=(2, str(out)), nprocs=2, join=False, start_method="spawn")
     deadline = time.monotonic() + 300
     while not ctx.join(timeout=1):
         if time.monotonic() > deadline:

@@ -110,6 +110,30 @@ def test_ruckig_seams_stay_within_limits():
     assert violations >= 3  # the same chunks executed raw jump at the seams: the check can fail
 
 
+def test_a_gripper_closing_mid_motion_does_not_hold_the_arm_back():
+    """Every grasp of a demo: the arms move on while the gripper target steps shut (the experts step it).
+
+    With ruckig's time synchronisation every coordinate waited for the slowest, the closing gripper,
+    and the smoothed arm fell ~60 mm behind its rows; a trained pot_lid policy lost its grasps.
+    """
+    pose = _pose()
+    ex = ChunkExecutor(FPS)
+    ex.reset(A.WholeBodyTarget({a: A.EETarget(*pose[a], 1.0) for a in A.ARMS}, np.zeros(3), 0.0, np.zeros(2)))
+    chunk = _chunk(0.2, 0.0, 1.0, 0.0)  # 0.2 m along a line in one second, gripper open ...
+    for arm in A.ARMS:
+        chunk[10:, A.ARM_SLICES[arm][2]] = 0.0  # ... and shut from row 10 on
+    rows = chunk_targets(chunk, pose, np.ones(A.ACTION_DIM, dtype=bool))
+    ex.set_chunk(rows)
+    out = [ex.step() for _ in range(len(rows) - 1)]
+    # Tick k commands row k + 1 (one row of lookahead) once ruckig has caught up.
+    lag = max(
+        np.linalg.norm(out[k].arms[a].pos - rows.pos[k + 1, i]) for k in range(len(out)) for i, a in enumerate(A.ARMS)
+    )
+    assert lag < 0.008, f"the arm fell {lag * 1000:.1f} mm behind its rows"
+    shut = min(k for k in range(len(out)) if all(out[k].arms[a].gripper < 0.05 for a in A.ARMS))
+    assert shut - 9 <= 8, f"the gripper took {shut - 9} ticks to close"  # 15 at the old (3, 40, 800)
+
+
 def test_target_velocity_beyond_limit_is_clamped_not_raised():
     ex = ChunkExecutor(FPS)
     pose = _pose()

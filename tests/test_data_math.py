@@ -121,7 +121,7 @@ def test_normalisation_round_trip_mask_and_json(tmp_path: Path) -> None:
     assert stats.valid == (True, True, True, False)
     assert stats.q01[0] == pytest.approx(np.quantile(x[:, 0], 0.01))
     assert stats.q99[1] == pytest.approx(np.quantile(x[:, 1], 0.99))
-    y = normalize(x, stats, clip=False)
+    y = normalize(x, stats, clip=None)
     inside = (x[:, :2] >= stats.q01[:2]) & (x[:, :2] <= stats.q99[:2])
     assert np.all(np.abs(y[:, :2][inside]) <= 1.0)
     assert np.all(y[:, 2:] == 0.0)  # constant and masked dims map to 0

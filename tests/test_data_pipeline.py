@@ -16,7 +16,7 @@ from policy.data.bridge import BridgeGenerator, body_geoms, model_image_size, pr
 from policy.data.chunks import action_chunk, chunk_to_absolute, frame_actions, hold_chunk
 from policy.data.mapping import SourceMapping, wall_studio_mapping
 from policy.data.normalize import load_stats, normalize, unnormalize
-from policy.data.pipeline import ACTION_STATS, PipelineConfig, TrainingSet, WallDataset, make_loader
+from policy.data.pipeline import ACTION_CLIP, ACTION_STATS, PipelineConfig, TrainingSet, WallDataset, make_loader
 from policy.data.source import LeRobotSource
 from policy.errors import PolicyError
 from policy.grounding import parse_groundings
@@ -211,7 +211,7 @@ def test_hold_chunk_aims_every_row_at_the_last_target_from_any_pose(source):
 
 def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):
     chunk, valid, mask = training_set.chunk(0, 3)
-    z = normalize(chunk, training_set.stats[ACTION_STATS], clip=False)
+    z = normalize(chunk, training_set.stats[ACTION_STATS], clip=None)
     assert np.all(z[:, ~mask] == 0)
     back = training_set.denormalize(z)
     np.testing.assert_allclose(back[:, mask], chunk[:, mask], atol=1e-9)
@@ -220,10 +220,27 @@ def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):
     assert loaded == training_set.stats
     again = TrainingSet(training_set.sources, training_set.model_config, training_set.config, stats=loaded)
     np.testing.assert_array_equal(again.normalized_chunk(0, 3)[0], training_set.normalized_chunk(0, 3)[0])
-    stats = loaded[ACTION_STATS]
-    clipped = np.clip(chunk, np.array(stats.q01), np.array(stats.q99))  # normalising clips to [q01, q99]
-    back = unnormalize(again.normalized_chunk(0, 3)[0], stats)
-    np.testing.assert_allclose(back[valid][:, mask], clipped[valid][:, mask], atol=1e-5)
+    back = unnormalize(again.normalized_chunk(0, 3)[0], loaded[ACTION_STATS])
+    np.testing.assert_allclose(back[valid][:, mask], chunk[valid][:, mask], atol=1e-5)
+
+
+def test_training_chunks_keep_motion_beyond_the_action_quantiles(training_set):
+    """q01/q99 pool every chunk row, so the fastest motion lies outside them: a training target must
+    still unnormalise to the recorded chunk (clipped at [-1, 1], replayed pot_lid demos lifted the lid
+    ~31 mm short), and only a far bound against glitches applies."""
+    stats = training_set.stats[ACTION_STATS]
+    beyond = 0
+    for e in range(len(training_set.episodes)):
+        for t in range(len(training_set.trajectory(e))):
+            chunk, valid, mask = training_set.chunk(e, t)
+            normed = training_set.normalized_chunk(e, t)[0]
+            beyond += int((np.abs(normed[valid][:, mask]) > 1.0 + 1e-6).sum())
+            back = training_set.denormalize(normed)
+            np.testing.assert_allclose(back[valid][:, mask], chunk[valid][:, mask], atol=1e-5)
+    assert beyond > 0  # the fixture's episodes do move beyond their own q01/q99
+    glitch = np.zeros((2, len(stats.q01)))
+    glitch[:, 0] = stats.q99[0] + 1e3 * (stats.q99[0] - stats.q01[0])
+    assert normalize(glitch, stats, clip=ACTION_CLIP)[0, 0] == ACTION_CLIP
 
 
 def test_stationary_filter_drops_the_pause(training_set):

@@ -122,13 +122,14 @@ def _bounds(stats: NormStats, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tens
     )
 
 
-def normalize(x: Array, stats: NormStats, clip: bool = True) -> Array:
-    """Map [q01, q99] to [-1, 1] per dimension (numpy or torch in, same kind out; any leading shape)."""
+def normalize(x: Array, stats: NormStats, clip: float | None = 1.0) -> Array:
+    """Map [q01, q99] to [-1, 1] per dimension (numpy or torch in, same kind out; any leading shape),
+    then clamp to [-clip, clip] (``None``: unclamped)."""
     t = _as_float_tensor(x)
     lo, half, valid, degenerate = _bounds(stats, t)
     y = (t - lo) / half - 1.0
-    if clip:
-        y = y.clamp(-1.0, 1.0)
+    if clip is not None:
+        y = y.clamp(-float(clip), float(clip))
     return _like(torch.where(valid & ~degenerate, y, 0.0), x)
 
 

@@ -39,6 +39,10 @@ from policy.errors import PolicyError
 ACTION_STATS = "action"
 ABSOLUTE_STATS = "action.absolute"  # what the stationary filter compares; kept for reference
 STATS_FILE = "norm_stats.json"
+# Normalised action targets are clamped far outside [-1, 1], only against glitches. q01/q99 pool
+# every chunk row, so [-1, 1] cut the fastest motion: 41% of pot_lid's chunks lost their tail, and
+# the replayed demos (the dataset-replay oracle) lifted the lid ~31 mm short.
+ACTION_CLIP = 10.0
 
 
 def state_stats_key(source: str) -> str:
@@ -127,7 +131,7 @@ class TrainingSet:
 
     def normalized_chunk(self, episode: int, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         chunk, valid, mask = self.chunk(episode, frame)
-        return normalize(chunk, self.stats[ACTION_STATS]).astype(np.float32), valid, mask
+        return normalize(chunk, self.stats[ACTION_STATS], clip=ACTION_CLIP).astype(np.float32), valid, mask
 
     def normalized_state(self, episode: int, frame: int) -> np.ndarray:
         src, e = self.source_of(episode)

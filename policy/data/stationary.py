@@ -33,7 +33,7 @@ def filter_stationary(actions: np.ndarray, stats: NormStats, threshold: float = 
     if threshold < 0:
         raise PolicyError(f"stationary threshold must be >= 0, got {threshold}")
     # Unclipped: motion beyond q01/q99 still counts as motion. Masked DoFs normalise to 0 here.
-    z = normalize(a.astype(np.float64), stats, clip=False)  # (T, D)
+    z = normalize(a.astype(np.float64), stats, clip=None)  # (T, D)
     last = a.shape[0] - 1
     kept = [0]
     for t in range(1, last):

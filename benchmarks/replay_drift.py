@@ -6,9 +6,11 @@ demo's at one request, every later chunk is anchored on it, so an offset persist
 prints, every ``--every`` ticks, each arm's distance between the commanded and the recorded target
 (mm), the gripper targets, and where the rubric scored.
 
-Measured (pot_lid_covering, 112², seed 1000, raw rows): at latency 0 the targets stay within 3.5 mm
-until the demo ends (progress 100%); at one tick of latency a ~31 mm offset appears in the right arm
-at frame ~100 while the lid is carried and stays through the cover (progress 50%).
+Measured (pot_lid_covering, 112², seed 1000): with training targets clipped at the action quantiles,
+raw rows at one tick of latency lifted the right arm ~31 mm short while the lid was carried, an offset
+that then stayed (progress 50%). Unclipped, raw rows stay within 0.8 mm at latencies 0 and one tick
+(100%). Smoothed at latency 0, the lookahead (the path aims one row ahead) still leaves 32.7 mm at
+frame 170 and 50%: re-plans anchor on a pose that leads the demo's.
 
 Run: ``MUJOCO_GL=egl .venv/bin/python benchmarks/replay_drift.py --dataset DIR [--episode 0]
 [--latency 0.034] [--raw] [--every 6]``

@@ -12,6 +12,7 @@ from app.rollouts.eval import EvalConfig, evaluate, expert_progress, format_tabl
 from sim.tasks.clone import clone_expert
 
 TASK, SIZE = "switch_pressing", (16, 16)
+PICK_SEED = 1000
 
 
 def _actions(expert, env, n: int) -> np.ndarray:
@@ -89,6 +90,32 @@ def test_replay_oracle_reproduces_a_recorded_demo(tmp_path):
     ep = t["episodes"][0]
     assert ep["seed"] == 11 and ep["reference_progress"] == demos["mean_progress"] == 100.0
     assert t["progress"] >= 0.9 * ep["reference_progress"] and t["chunks"]["rejected"] == 0
+
+
+def test_replay_oracle_reproduces_a_pick_and_place_demo(tmp_path):
+    """Grasp, carry and release through chunk-relative targets. (What halved pot_lid replays, targets
+    clipped at quantiles pooled over 50 demos, needs many episodes to show: one demo's own quantiles
+    replay it in full either way, so ``test_training_chunks_keep_motion_beyond_the_action_quantiles``
+    guards that.)"""
+    from collection import record_demos
+
+    task = "pot_lid_covering"
+    demos = record_demos(task, "aloha", 1, tmp_path, seed=PICK_SEED, image_size=SIZE, progress=False, vcodec="h264")
+    report = evaluate(
+        EvalConfig(
+            checkpoint=None,
+            tasks=(),
+            episodes=1,
+            image_size=SIZE,
+            workers=0,
+            latency_s=0.1,
+            oracle="replay",
+            dataset=demos["dataset"],
+        )
+    )
+    t = report["tasks"][task]
+    assert t["episodes"][0]["reference_progress"] == 100.0
+    assert t["progress"] >= 0.9 * 100.0 and t["chunks"]["rejected"] == 0
 
 
 def test_oracle_configs_fail_clearly(capsys):

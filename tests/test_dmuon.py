@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import faulthandler
+import os
 import socket
+import sys
 import time
 from pathlib import Path
 
@@ -192,6 +194,13 @@ def _worker(rank: int, world: int, out: str) -> None:
         dist.barrier()
     finally:
         dist.destroy_process_group()
+    # One more suite run (file store, barrier above) lost rank 1 the same way, and faulthandler showed
+    # the abort with no Python frame on any thread: in interpreter finalisation, after every result
+    # was written and the group destroyed (a C++ thread object destroyed while still joinable). The
+    # work is done and saved, so skip finalisation; an exception above still propagates normally.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _free_port() -> int:

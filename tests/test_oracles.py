@@ -12,7 +12,6 @@ from app.rollouts.eval import EvalConfig, evaluate, expert_progress, format_tabl
 from sim.tasks.clone import clone_expert
 
 TASK, SIZE = "switch_pressing", (16, 16)
-PICK_SEED = 1000
 
 
 def _actions(expert, env, n: int) -> np.ndarray:
@@ -70,37 +69,15 @@ def test_expert_oracle_matches_the_expert_and_rejects_nothing(smooth, latency):
     assert "Reference" in format_table(report) and "Chunks exec/clip/rej" in format_table(report)
 
 
-def test_replay_oracle_reproduces_a_recorded_demo(tmp_path):
+@pytest.mark.parametrize("task,seed", [(TASK, 11), ("pot_lid_covering", 1000)])
+def test_replay_oracle_reproduces_a_recorded_demo(tmp_path, task, seed):
+    """A press, and a pick-and-place (grasp, carry, release) through chunk-relative targets. (What
+    halved pot_lid replays, targets clipped at quantiles pooled over 50 demos, needs many episodes to
+    show: one demo's own quantiles replay it in full either way, so
+    ``test_training_chunks_keep_motion_beyond_the_action_quantiles`` guards that.)"""
     from collection import record_demos
 
-    demos = record_demos(TASK, "aloha", 1, tmp_path, seed=11, image_size=SIZE, progress=False, vcodec="h264")
-    report = evaluate(
-        EvalConfig(
-            checkpoint=None,
-            tasks=(),
-            episodes=1,
-            image_size=SIZE,
-            workers=0,
-            latency_s=0.1,
-            oracle="replay",
-            dataset=demos["dataset"],
-        )
-    )
-    t = report["tasks"][TASK]
-    ep = t["episodes"][0]
-    assert ep["seed"] == 11 and ep["reference_progress"] == demos["mean_progress"] == 100.0
-    assert t["progress"] >= 0.9 * ep["reference_progress"] and t["chunks"]["rejected"] == 0
-
-
-def test_replay_oracle_reproduces_a_pick_and_place_demo(tmp_path):
-    """Grasp, carry and release through chunk-relative targets. (What halved pot_lid replays, targets
-    clipped at quantiles pooled over 50 demos, needs many episodes to show: one demo's own quantiles
-    replay it in full either way, so ``test_training_chunks_keep_motion_beyond_the_action_quantiles``
-    guards that.)"""
-    from collection import record_demos
-
-    task = "pot_lid_covering"
-    demos = record_demos(task, "aloha", 1, tmp_path, seed=PICK_SEED, image_size=SIZE, progress=False, vcodec="h264")
+    demos = record_demos(task, "aloha", 1, tmp_path, seed=seed, image_size=SIZE, progress=False, vcodec="h264")
     report = evaluate(
         EvalConfig(
             checkpoint=None,
@@ -114,8 +91,9 @@ def test_replay_oracle_reproduces_a_pick_and_place_demo(tmp_path):
         )
     )
     t = report["tasks"][task]
-    assert t["episodes"][0]["reference_progress"] == 100.0
-    assert t["progress"] >= 0.9 * 100.0 and t["chunks"]["rejected"] == 0
+    ep = t["episodes"][0]
+    assert ep["seed"] == seed and ep["reference_progress"] == demos["mean_progress"] == 100.0
+    assert t["progress"] >= 0.9 * ep["reference_progress"] and t["chunks"]["rejected"] == 0
 
 
 def test_oracle_configs_fail_clearly(capsys):

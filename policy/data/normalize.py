@@ -128,6 +128,8 @@ def _bounds(stats: NormStats, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tens
 def normalize(x: Array, stats: NormStats, clip: float | None = 1.0) -> Array:
     """Map [q01, q99] to [-1, 1] per dimension (numpy or torch in, same kind out; any leading shape),
     then clamp to [-clip, clip] (``None``: unclamped)."""
+    if isinstance(clip, bool):  # clip=False used to mean unclamped; as a bound it would clamp to 0
+        raise PolicyError(f"normalize's clip is a bound or None, not {clip!r}")
     t = _as_float_tensor(x)
     lo, half, valid, degenerate = _bounds(stats, t)
     y = (t - lo) / half - 1.0

@@ -10,7 +10,9 @@
 4. ``--levers``: ``demos`` again in fresh processes, adding one speed-up at a time (lerobot's own
    settings; + image statistics on a pixel grid; + the next episode's renders
    started while the previous one seals; + sealing reloads only the newest episode-metadata file;
-   + lerobot's per-save image embedding skipped for tables with no image column),
+   + lerobot's per-save image embedding skipped for tables with no image column; + image statistics
+   on every 4th frame; + that metadata file read with pyarrow instead of ``datasets``; + x264's
+   ``ultrafast`` preset),
    ``--rounds`` times in turn, each run right after a bare
    render of its own (the machine's speed drifts), so each lever's gain is measured in one run.
 
@@ -167,7 +169,22 @@ LEVERS = (
     "+ early next-episode renders",
     "+ seal reloads one metadata file",
     "+ no image embedding of video-only tables",
+    "+ stats on every 4th frame",
+    "+ seal reads that file with pyarrow",
+    "+ x264 ultrafast",
 )
+
+
+def _episodes_file_via_datasets(root: Path, latest: dict):
+    """Levers 3-5: the sealed episode's metadata file through ``datasets`` (a builder and a cache)."""
+    import datasets
+    from lerobot.datasets.utils import DEFAULT_EPISODES_PATH
+
+    path = DEFAULT_EPISODES_PATH.format(
+        chunk_index=latest["meta/episodes/chunk_index"][0], file_index=latest["meta/episodes/file_index"][0]
+    )
+    episodes = datasets.Dataset.from_parquet(str(root / path))
+    return episodes.select_columns([k for k in episodes.features if not k.startswith("stats/")])
 
 
 def _demos_with_levers(n: int, a) -> float:
@@ -180,14 +197,18 @@ def _demos_with_levers(n: int, a) -> float:
         "import json, sys; sys.argv = sys.argv[:1]\n"
         f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
         "import record_speed as rs, collection.recorder as r, collection.encoding as enc\n"
-        "from lerobot.datasets import lerobot_dataset as ld, utils as lu\n"
+        "from lerobot.datasets import lerobot_dataset as ld, utils as lu, compute_stats as cs, video_utils as vu\n"
+        "stats_class, codec_options = cs.RunningQuantileStats, vu._get_codec_options\n"
         "def tune():\n"
         "    enc.tune_lerobot_saving()\n"
         f"    ld.embed_images = ld.embed_images if {n >= 4} else lu.embed_images\n"
+        f"    cs.RunningQuantileStats = cs.RunningQuantileStats if {n >= 5} else stats_class\n"
+        f"    vu._get_codec_options = vu._get_codec_options if {n >= 7} else codec_options\n"
         f"r.tune_lerobot_saving = tune if {n >= 1} else (lambda: None)\n"
         f"r.Recorder._start_next_drawing = r.Recorder._start_next_drawing if {n >= 2} else (lambda self, s: None)\n"
         "from lerobot.datasets.utils import load_episodes\n"
-        f"r._episodes_file_of = r._episodes_file_of if {n >= 3} else (lambda root, latest: load_episodes(root))\n"
+        f"r._episodes_file_of = r._episodes_file_of if {n >= 6} else rs._episodes_file_via_datasets if {n >= 3} "
+        "else (lambda root, latest: load_episodes(root))\n"
         f"print(json.dumps(rs.bench_demos({a.task!r}, {a.size}, {a.frames}, {a.episodes}, 'h264', {a.workers})))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout

@@ -640,16 +640,20 @@ def _episodes_file_of(root: Path, latest: dict):
     Where a resumed recording starts from, lerobot's writer reads only the last episode's row (its
     file indices and end frame), and this object is only ever written through. lerobot's
     ``load_episodes`` reads every file, one per sealed episode, into a new ``datasets`` cache: that
-    grows with the dataset (0.5 s at 5 episodes, 1.2 s at 50) on every save.
+    grows with the dataset (0.5 s at 5 episodes, 1.2 s at 50) on every save. Even one file through
+    ``datasets.Dataset.from_parquet`` took ~0.5 s (a builder, a cache folder, and features for the
+    hundreds of ``stats/`` columns, which are then dropped), so the columns kept are read with
+    pyarrow into an in-memory table: no cache, ~20x less time.
     """
     import datasets
+    import pyarrow.parquet as pq
     from lerobot.datasets.utils import DEFAULT_EPISODES_PATH
 
-    path = DEFAULT_EPISODES_PATH.format(
+    path = root / DEFAULT_EPISODES_PATH.format(
         chunk_index=latest["meta/episodes/chunk_index"][0], file_index=latest["meta/episodes/file_index"][0]
     )
-    episodes = datasets.Dataset.from_parquet(str(root / path))
-    return episodes.select_columns([k for k in episodes.features if not k.startswith("stats/")])
+    columns = [name for name in pq.read_schema(path).names if not name.startswith("stats/")]
+    return datasets.Dataset(pq.read_table(path, columns=columns))
 
 
 def _drop_cache(old, new) -> None:

@@ -73,6 +73,8 @@ def test_each_codec_decodes_with_torchcodec(tmp_path, vcodec):
             container.streams.video[0].codec_context.codec.id
             == av.Codec({"h264": "h264", "libsvtav1": "av1"}[vcodec]).id
         )
+    if vcodec == "h264":  # x264 writes its settings into the stream: ultrafast, not lerobot's medium
+        assert b"me=dia subme=0" in path.read_bytes()
 
 
 def test_unknown_codec_is_refused(tmp_path):

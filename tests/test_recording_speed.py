@@ -40,6 +40,34 @@ def test_image_stats_are_those_of_the_frames(tmp_path):
         np.testing.assert_allclose(got["q50"], np.median(pixels, 0), atol=0.02)
 
 
+def test_video_statistics_keep_every_fourth_frame_and_one_shot_statistics_everything(tmp_path):
+    """A recorder points lerobot's running statistics at FrameSampledStats: an encoder thread's
+    per-frame updates keep frames 0, 4, 8, ...; a single update (lerobot's state/action columns)
+    gives exactly what lerobot's own class gives."""
+    from lerobot.datasets import compute_stats
+
+    from collection.frame_stats import STATS_EVERY, FrameSampledStats
+
+    with Recorder(tmp_path / "ds", make_schema()):
+        assert compute_stats.RunningQuantileStats is FrameSampledStats
+    lerobots = FrameSampledStats.__mro__[1]
+    assert lerobots.__module__ == "lerobot.datasets.compute_stats"
+    column = np.random.default_rng(0).normal(size=(500, 4))
+    ours, theirs = FrameSampledStats(), lerobots()
+    ours.update(column)
+    theirs.update(column)
+    for key, value in theirs.get_statistics().items():
+        np.testing.assert_array_equal(ours.get_statistics()[key], value)
+    frames = [np.full((10, 3), float(k)) for k in range(9)]
+    sampled = FrameSampledStats()
+    for f in frames:
+        sampled.update(f)
+    stats = sampled.get_statistics()
+    assert STATS_EVERY == 4 and stats["count"][0] == 3 * 10
+    np.testing.assert_allclose(stats["mean"], [4.0] * 3)  # frames 0, 4, 8
+    np.testing.assert_allclose(stats["max"], [8.0] * 3)
+
+
 class _Stream:
     def __init__(self, rec, states, log):
         self.rec, self.states, self.log, self.started = rec, states, log, False

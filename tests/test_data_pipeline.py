@@ -224,23 +224,24 @@ def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):
     np.testing.assert_allclose(back[valid][:, mask], chunk[valid][:, mask], atol=1e-5)
 
 
-def test_training_chunks_keep_motion_beyond_the_action_quantiles(training_set):
-    """q01/q99 pool every chunk row, so the fastest motion lies outside them: a training target must
-    still unnormalise to the recorded chunk (clipped at [-1, 1], replayed pot_lid demos lifted the lid
-    ~31 mm short), and only a far bound against glitches applies."""
+def test_training_chunks_are_clamped_at_the_action_quantiles(training_set):
+    """q01/q99 pool every chunk row, so the fastest motion lies outside them: a training target is
+    that chunk clamped to [-1, 1] (measured: trained policies learn more so, see ACTION_CLIP), and
+    wherever it is not clamped it unnormalises back to the recorded chunk."""
     stats = training_set.stats[ACTION_STATS]
+    assert ACTION_CLIP == 1.0
     beyond = 0
     for e in range(len(training_set.episodes)):
         for t in range(len(training_set.trajectory(e))):
             chunk, valid, mask = training_set.chunk(e, t)
-            normed = training_set.normalized_chunk(e, t)[0]
-            beyond += int((np.abs(normed[valid][:, mask]) > 1.0 + 1e-6).sum())
-            back = training_set.denormalize(normed)
-            np.testing.assert_allclose(back[valid][:, mask], chunk[valid][:, mask], atol=1e-5)
+            normed = training_set.normalized_chunk(e, t)[0][valid][:, mask]
+            raw = normalize(chunk, stats, clip=None)[valid][:, mask]
+            beyond += int((np.abs(raw) > 1.0 + 1e-6).sum())
+            np.testing.assert_allclose(normed, np.clip(raw, -1.0, 1.0), atol=1e-6)
+            inside = np.abs(raw) <= 1.0
+            back = training_set.denormalize(training_set.normalized_chunk(e, t)[0])[valid][:, mask]
+            np.testing.assert_allclose(back[inside], chunk[valid][:, mask][inside], atol=1e-5)
     assert beyond > 0  # the fixture's episodes do move beyond their own q01/q99
-    glitch = np.zeros((2, len(stats.q01)))
-    glitch[:, 0] = stats.q99[0] + 1e3 * (stats.q99[0] - stats.q01[0])
-    assert normalize(glitch, stats, clip=ACTION_CLIP)[0, 0] == ACTION_CLIP
 
 
 def test_stationary_filter_drops_the_pause(training_set):

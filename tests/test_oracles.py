@@ -72,9 +72,9 @@ def test_expert_oracle_matches_the_expert_and_rejects_nothing(smooth, latency):
 @pytest.mark.parametrize("task,seed", [(TASK, 11), ("pot_lid_covering", 1000)])
 def test_replay_oracle_reproduces_a_recorded_demo(tmp_path, task, seed):
     """A press, and a pick-and-place (grasp, carry, release) through chunk-relative targets. (What
-    halved pot_lid replays, targets clipped at quantiles pooled over 50 demos, needs many episodes to
-    show: one demo's own quantiles replay it in full either way, so
-    ``test_training_chunks_keep_motion_beyond_the_action_quantiles`` guards that.)"""
+    halves pot_lid replays, targets clamped at quantiles pooled over 50 demos, needs many episodes to
+    show: one demo's own quantiles replay it in full either way;
+    ``test_training_chunks_are_clamped_at_the_action_quantiles`` pins that clamp.)"""
     from collection import record_demos
 
     demos = record_demos(task, "aloha", 1, tmp_path, seed=seed, image_size=SIZE, progress=False, vcodec="h264")

@@ -1,7 +1,7 @@
 """Per-dimension q01/q99 normalisation of actions and proprioception: [q01, q99] maps to [-1, 1].
 
-Proprioception is clamped to [-1, 1]; action targets only far outside it (``policy.data.pipeline.
-ACTION_CLIP``), since the fastest motion of a chunk lies beyond the pooled quantiles.
+Proprioception and action targets are clamped to [-1, 1] (``policy.data.pipeline.ACTION_CLIP`` says
+what clamping actions costs and why it stays); ``clip=None`` leaves a value unclamped.
 
 Statistics are computed once from the training arrays and saved as JSON beside the checkpoint, so
 inference unnormalises with exactly the numbers training used. Dimensions a dataset does not use

@@ -41,7 +41,7 @@ ABSOLUTE_STATS = "action.absolute"  # what the stationary filter compares; kept 
 STATS_FILE = "norm_stats.json"
 # Normalised action targets are clamped to [-1, 1]. q01/q99 pool every chunk row, so the clamp
 # shortens the fastest motion (41% of pot_lid's chunks over 50 demos lose part of their tail, and the
-# dataset-replay oracle replays those demos at 55% instead of 100%), yet trained policies learn more
+# dataset-replay oracle replays them at 55-60% instead of 100%), yet trained policies learn more
 # with it: switch_pressing, seed 0, the same 50 demos and 6,607 steps, 80.5% held-out progress
 # clamped against 66.0% with a far bound of 10 (pot_lid: 44.9 / 46.9% against 40.5%, with 400 fewer
 # steps). Rows 20-29 carry the largest values and are never executed; statistics per chunk row

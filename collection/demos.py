@@ -8,8 +8,9 @@ frame) in the MCAP file.
 Rendering is most of the cost (~16 ms of CPU of a frame's ~24 ms at 224², beside ~6 ms for the
 video encoders, their statistics and the MCAP file; physics, IK and the expert take ~1.5 ms:
 ``benchmarks/record_speed.py``), and it is a function of the physics state. So the rollout records
-physics only and the save draws the cameras from each frame's physics state in a pool of render processes (``workers``,
-default: every core; ``collection.render_pool``), while the next episodes roll out. Episodes go into
+physics only and the save draws the cameras from each frame's physics state in a pool of render
+processes (``workers``, default: every core; ``collection.render_pool``), while the next episodes
+roll out. Episodes go into
 one dataset, in seed order, through the recorder's single save queue.
 """
 

@@ -652,8 +652,8 @@ def _episodes_file_of(root: Path, latest: dict):
     path = root / DEFAULT_EPISODES_PATH.format(
         chunk_index=latest["meta/episodes/chunk_index"][0], file_index=latest["meta/episodes/file_index"][0]
     )
-    columns = [name for name in pq.read_schema(path).names if not name.startswith("stats/")]
-    return datasets.Dataset(pq.read_table(path, columns=columns))
+    file = pq.ParquetFile(path)  # one open: the schema is in the footer it reads anyway
+    return datasets.Dataset(file.read(columns=[n for n in file.schema_arrow.names if not n.startswith("stats/")]))
 
 
 def _drop_cache(old, new) -> None:

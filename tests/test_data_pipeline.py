@@ -234,12 +234,12 @@ def test_training_chunks_are_clamped_at_the_action_quantiles(training_set):
     for e in range(len(training_set.episodes)):
         for t in range(len(training_set.trajectory(e))):
             chunk, valid, mask = training_set.chunk(e, t)
-            normed = training_set.normalized_chunk(e, t)[0][valid][:, mask]
+            normed = training_set.normalized_chunk(e, t)[0]
             raw = normalize(chunk, stats, clip=None)[valid][:, mask]
             beyond += int((np.abs(raw) > 1.0 + 1e-6).sum())
-            np.testing.assert_allclose(normed, np.clip(raw, -1.0, 1.0), atol=1e-6)
+            np.testing.assert_allclose(normed[valid][:, mask], np.clip(raw, -1.0, 1.0), atol=1e-6)
             inside = np.abs(raw) <= 1.0
-            back = training_set.denormalize(training_set.normalized_chunk(e, t)[0])[valid][:, mask]
+            back = training_set.denormalize(normed)[valid][:, mask]
             np.testing.assert_allclose(back[inside], chunk[valid][:, mask][inside], atol=1e-5)
     assert beyond > 0  # the fixture's episodes do move beyond their own q01/q99
 

@@ -46,14 +46,13 @@ def test_video_statistics_keep_every_fourth_frame_and_one_shot_statistics_everyt
     gives exactly what lerobot's own class gives."""
     from lerobot.datasets import compute_stats
 
-    from collection.frame_stats import STATS_EVERY, FrameSampledStats
+    from collection.frame_stats import STATS_EVERY, FrameSampledStats, RunningQuantileStats
 
     with Recorder(tmp_path / "ds", make_schema()):
         assert compute_stats.RunningQuantileStats is FrameSampledStats
-    lerobots = FrameSampledStats.__mro__[1]
-    assert lerobots.__module__ == "lerobot.datasets.compute_stats"
+    assert RunningQuantileStats.__module__ == "lerobot.datasets.compute_stats"  # lerobot's own class
     column = np.random.default_rng(0).normal(size=(500, 4))
-    ours, theirs = FrameSampledStats(), lerobots()
+    ours, theirs = FrameSampledStats(), RunningQuantileStats()
     ours.update(column)
     theirs.update(column)
     for key, value in theirs.get_statistics().items():

@@ -125,6 +125,8 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
         cmd += ["--lr", str(args.lr)]
     if args.ema_decay is not None:
         cmd += ["--ema-decay", str(args.ema_decay)]
+    if args.action_stats:
+        cmd += ["--action-stats", args.action_stats]
     if args.strategy == "flow-only":
         cmd.append("--flow-only")
     elif args.strategy == "stop-gradient":
@@ -326,6 +328,12 @@ def main() -> None:
     )
     ap.add_argument("--strategy", choices=("co-training", "flow-only", "stop-gradient"), default="co-training")
     ap.add_argument("--loss", choices=("action", "velocity"), default="action")
+    ap.add_argument(
+        "--action-stats",
+        choices=("rows", "pooled"),
+        default=None,
+        help="Wall-OSS action quantiles (default: the recipe's, pooled)",
+    )
     ap.add_argument("--tokenizer-steps", type=int, default=300)
     ap.add_argument("--tokenizer", default=None, help="a saved action-tokenizer folder (default: fit one on the demos)")
     ap.add_argument("--eval-episodes", type=int, default=20, help="held-out layouts (seeds 0..N-1)")

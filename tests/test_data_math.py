@@ -14,6 +14,7 @@ from policy.data import (
     EpisodeFrames,
     NormStats,
     TrajectorySampler,
+    compute_row_stats,
     compute_stats,
     filter_stationary,
     largest_remainder,
@@ -148,6 +149,38 @@ def test_stats_per_value_mask() -> None:
     valid = np.array([[True, True], [True, True], [True, False]])  # frame 2's dim 1 is padding
     stats = compute_stats([x[:2], x[2:]], valid=valid)
     assert stats.q01[1] == stats.q99[1] == 9.0 and stats.count == 3
+
+
+def test_row_stats_bound_each_chunk_row_by_its_own_quantiles(tmp_path: Path) -> None:
+    """Chunk-relative targets grow with the row: per-row quantiles keep a late row's reach unclamped
+    and spread an early row over [-1, 1], where pooled quantiles clamp one and squeeze the other."""
+    rng = np.random.default_rng(0)
+    rows = np.arange(1, 6, dtype=np.float64)  # row k moves about k units
+    chunks = [rng.normal(size=(5, 2)) * rows[:, None] for _ in range(400)]  # (H=5, D=2) each
+    chunks.append(np.full((3, 2), 50.0))  # a shorter chunk (another rate): only rows 0-2
+    valid = [np.ones(c.shape, dtype=bool) for c in chunks]
+    valid[0][:, 1] = False
+    stats = compute_row_stats(chunks, valid)
+    assert (stats.rows, stats.dim, stats.count, stats.valid) == (5, 2, 401, (True, True))
+    q01, q99 = stats.bounds()  # (5, 2)
+    col = np.array([c[4, 0] for c in chunks[:400]])
+    assert q99[4, 0] == pytest.approx(np.quantile(col, 0.99)) and q01[4, 0] == pytest.approx(np.quantile(col, 0.01))
+    assert np.all(np.diff(q99[:, 0]) > 0)  # later rows, wider bounds
+    chunk = chunks[1]
+    y = normalize(chunk, stats, clip=None)
+    np.testing.assert_allclose(unnormalize(y, stats), chunk, atol=1e-12)
+    pooled = compute_stats(np.concatenate(chunks), np.concatenate(valid))
+    assert np.abs(normalize(chunk[:1], stats, clip=None)).max() > np.abs(normalize(chunk[:1], pooled, clip=None)).max()
+    # torch, a leading batch, and a model horizon beyond the stats' rows (the last row's bounds)
+    long = np.concatenate([chunk, chunk[-1:]])[None]  # (1, 6, 2)
+    t = normalize(torch.as_tensor(long), stats, clip=None)
+    np.testing.assert_allclose(t[0, 5].numpy(), t[0, 4].numpy())  # row 5 repeats row 4 and its bounds
+    with pytest.raises(PolicyError, match="per-row stats"):
+        normalize(chunk[0], stats)  # one row without its position
+    save_stats({"action": stats}, tmp_path / "norm_stats.json")
+    assert load_stats(tmp_path / "norm_stats.json") == {"action": stats}
+    with pytest.raises(PolicyError, match="rows x dims"):
+        NormStats((0.0,) * 3, (1.0,) * 3, (True, True), 1, rows=2)
 
 
 # -- sampler ---------------------------------------------------------------------------------------

@@ -224,22 +224,29 @@ def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):
     np.testing.assert_allclose(back[valid][:, mask], chunk[valid][:, mask], atol=1e-5)
 
 
-def test_training_chunks_are_clamped_at_the_action_quantiles(training_set):
-    """q01/q99 pool every chunk row, so the fastest motion lies outside them: a training target is
-    that chunk clamped to [-1, 1] (measured: trained policies learn more so, see ACTION_CLIP), and
-    wherever it is not clamped it unnormalises back to the recorded chunk."""
-    stats = training_set.stats[ACTION_STATS]
-    assert ACTION_CLIP == 1.0
+@pytest.mark.parametrize("row_stats", [True, False])
+def test_training_chunks_are_clamped_at_their_rows_quantiles(source, config, training_set, row_stats):
+    """Action quantiles are pooled over the chunk rows by default (per row on request): a training
+    target is its chunk's normalisation clamped to [-1, 1] (ACTION_CLIP), and wherever it is not
+    clamped it unnormalises back to the recorded chunk. Per row, row 0 spans less than the last row."""
+    tset = TrainingSet([source], config, PipelineConfig(seed=1, row_stats=True)) if row_stats else training_set
+    stats = tset.stats[ACTION_STATS]
+    assert ACTION_CLIP == 1.0 and not PipelineConfig().row_stats
+    assert stats.rows == (tset.horizon(source) if row_stats else 1)
+    if row_stats:
+        q01, q99 = stats.bounds()
+        moving = np.array(stats.valid) & (q99[-1] - q01[-1] > 1e-2)
+        assert moving.any() and np.all((q99 - q01)[0, moving] < (q99 - q01)[-1, moving])
     beyond = 0
-    for e in range(len(training_set.episodes)):
-        for t in range(len(training_set.trajectory(e))):
-            chunk, valid, mask = training_set.chunk(e, t)
-            normed = training_set.normalized_chunk(e, t)[0]
+    for e in range(len(tset.episodes)):
+        for t in range(len(tset.trajectory(e))):
+            chunk, valid, mask = tset.chunk(e, t)
+            normed = tset.normalized_chunk(e, t)[0]
             raw = normalize(chunk, stats, clip=None)[valid][:, mask]
             beyond += int((np.abs(raw) > 1.0 + 1e-6).sum())
             np.testing.assert_allclose(normed[valid][:, mask], np.clip(raw, -1.0, 1.0), atol=1e-6)
             inside = np.abs(raw) <= 1.0
-            back = training_set.denormalize(normed)[valid][:, mask]
+            back = tset.denormalize(normed)[valid][:, mask]
             np.testing.assert_allclose(back[inside], chunk[valid][:, mask][inside], atol=1e-5)
     assert beyond > 0  # the fixture's episodes do move beyond their own q01/q99
 

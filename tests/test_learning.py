@@ -45,6 +45,9 @@ def test_recipe_follows_init_and_explicit_values_win():
     assert TrainConfig.from_dict(scratch.to_dict()) == scratch
     saved_before_averaging = {k: v for k, v in scratch.to_dict().items() if k != "ema_decay"}
     assert TrainConfig.from_dict(saved_before_averaging).ema_decay == 0.0  # those runs kept no average
+    rows = TrainConfig(datasets=("d",), out="o", action_stats="rows")
+    saved_before_rows = {k: v for k, v in rows.to_dict().items() if k != "action_stats"}
+    assert TrainConfig.from_dict(saved_before_rows).action_stats == "pooled"  # those runs pooled the rows
     from policy.errors import PolicyError
 
     with pytest.raises(PolicyError, match="image_shift must be >= 0"):
@@ -214,7 +217,7 @@ def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monk
     (tmp_path / "runs" / ".wall-co-training-action-s3_probe" / "tokenizer").mkdir(parents=True)
     args = argparse.Namespace(
         steps=None, minutes=10.0, eval_every=5.0, preset="cpu", batch_size=16, seed=3, loss="action",
-        tokenizer=None, tokenizer_steps=300, lr=None, strategy="co-training", ema_decay=None,
+        tokenizer=None, tokenizer_steps=300, lr=None, strategy="co-training", ema_decay=None, action_stats=None,
     )  # fmt: skip
 
     def flag(cmd, name):
@@ -231,3 +234,6 @@ def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monk
     assert "--ema-decay" not in cmd  # the recipe's average
     args.ema_decay = 0.0  # off, e.g. to score a run's own weights
     assert flag(learn_loop._train_command("wall", args, "data/ds", run), "--ema-decay") == "0.0"
+    assert "--action-stats" not in cmd  # the recipe's
+    args.action_stats = "rows"
+    assert flag(learn_loop._train_command("wall", args, "data/ds", run), "--action-stats") == "rows"

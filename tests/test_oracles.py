@@ -69,12 +69,12 @@ def test_expert_oracle_matches_the_expert_and_rejects_nothing(smooth, latency):
     assert "Reference" in format_table(report) and "Chunks exec/clip/rej" in format_table(report)
 
 
-@pytest.mark.parametrize("task,seed", [(TASK, 11), ("pot_lid_covering", 1000)])
-def test_replay_oracle_reproduces_a_recorded_demo(tmp_path, task, seed):
+@pytest.mark.parametrize("task,seed,stats", [(TASK, 11, "pooled"), ("pot_lid_covering", 1000, "rows")])
+def test_replay_oracle_reproduces_a_recorded_demo(tmp_path, task, seed, stats):
     """A press, and a pick-and-place (grasp, carry, release) through chunk-relative targets. (What
-    halves pot_lid replays, targets clamped at quantiles pooled over 50 demos, needs many episodes to
-    show: one demo's own quantiles replay it in full either way;
-    ``test_training_chunks_are_clamped_at_the_action_quantiles`` pins that clamp.)"""
+    cuts pot_lid replays to 60%, targets clamped at quantiles pooled over every chunk row of 50 demos,
+    needs many episodes to show: one demo's own quantiles replay it in full either way;
+    ``test_training_chunks_are_clamped_at_their_rows_quantiles`` pins that clamp, pooled and per row.)"""
     from collection import record_demos
 
     demos = record_demos(task, "aloha", 1, tmp_path, seed=seed, image_size=SIZE, progress=False, vcodec="h264")
@@ -88,6 +88,7 @@ def test_replay_oracle_reproduces_a_recorded_demo(tmp_path, task, seed):
             latency_s=0.1,
             oracle="replay",
             dataset=demos["dataset"],
+            action_stats=stats,
         )
     )
     t = report["tasks"][task]
@@ -101,6 +102,8 @@ def test_oracle_configs_fail_clearly(capsys):
         EvalConfig(checkpoint=None, tasks=(TASK,), oracle="psychic")
     with pytest.raises(AppError, match="needs --dataset"):
         EvalConfig(checkpoint=None, tasks=(), oracle="replay")
+    with pytest.raises(AppError, match="unknown action_stats 'median'; valid: pooled, rows"):
+        EvalConfig(checkpoint=None, tasks=(), oracle="replay", dataset="d", action_stats="median")
     with pytest.raises(AppError, match="needs a --checkpoint"):
         EvalConfig(checkpoint=None, tasks=(TASK,))
     assert cli_main(["eval", "--oracle", "replay", "--episodes", "1"]) == 2

@@ -82,6 +82,12 @@ def test_config_validation_names_choices(tmp_path):
     assert saved.resumed_with({"out": "/moved/run"}).out == "/moved/run"  # a moved run resumes where it lies
     with pytest.raises(PolicyError, match="choices: auto, on, off"):
         TrainConfig(datasets=("x",), out=str(tmp_path), fsdp="maybe")
+    with pytest.raises(PolicyError, match="choices: rows, pooled"):
+        TrainConfig(datasets=("x",), out=str(tmp_path), action_stats="median")
+    # action quantiles pooled over the chunk rows in both recipes (measured: RECIPES), per row on request
+    assert TrainConfig(datasets=("x",), out=str(tmp_path)).action_stats == "pooled"
+    assert TrainConfig(datasets=("x",), out=str(tmp_path), init="ckpt").action_stats == "pooled"
+    assert TrainConfig(datasets=("x",), out=str(tmp_path), action_stats="rows").action_stats == "rows"
 
 
 def test_cli_maps_ablation_switches(tmp_path):
@@ -103,10 +109,13 @@ def test_cli_maps_ablation_switches(tmp_path):
             "velocity",
             "--lr",
             "3e-4",
+            "--action-stats",
+            "pooled",
         ]
     )
     config, given = config_from_args(args)
     assert config.datasets == ("a", "b") and config.flow_only and not config.stop_gradient
+    assert config.action_stats == "pooled"
     assert (config.tokenizer, config.loss, config.lr, config.strategy) == ("fast", "velocity", 3e-4, "flow-only")
     assert "steps" not in given  # defaults are not "given", so --resume can tell them apart
     model_cfg = config.model_config(__import__("policy").WallOSSConfig.preset("debug"))
@@ -497,3 +506,19 @@ def test_fsdp_on_cpu_saves_resumes_and_serves_the_average(dataset, tmp_path):
     state = np.zeros(final.meta["data_contract"]["state_dim"], dtype=np.float32)
     imgs = {c: np.zeros((32, 32, 3), np.uint8) for c in policy.cameras}
     assert np.isfinite(policy.infer({"images": imgs, "state": state, "instruction": "sort"})["actions"]).all()
+
+
+def test_per_row_action_statistics_refuse_a_released_init(dataset, tmp_path):
+    """A released folder's LeRobot normaliser holds one q01/q99 per dimension: fine-tuning it with
+    per-row statistics would export numbers that normaliser cannot read, so the run refuses."""
+    from model_fixtures import release_tensors, write_release
+
+    from policy.model.release import NATIVE
+    from policy.train.trainer import Trainer
+
+    write_release(tmp_path / "release", NATIVE, release_tensors())
+    config = TrainConfig(
+        datasets=(str(dataset),), out=str(tmp_path / "run"), init=str(tmp_path / "release"), action_stats="rows", **FAST
+    )
+    with pytest.raises(PolicyError, match="--action-stats rows cannot fine-tune a released Wall-OSS-0.5"):
+        Trainer(config, progress=False)

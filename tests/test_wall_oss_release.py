@@ -23,7 +23,14 @@ from policy.config import WallOSSConfig
 from policy.errors import PolicyError
 from policy.model import WallOSS
 from policy.model.action_head import time_embedding
-from policy.model.release import NATIVE, ORIGINAL, read_release_stats, release_groups, release_state_dict
+from policy.model.release import (
+    NATIVE,
+    ORIGINAL,
+    read_release_stats,
+    release_groups,
+    release_state_dict,
+    write_release_stats,
+)
 from policy.params import param_counts
 
 
@@ -230,7 +237,7 @@ def test_eval_and_serving_resolve_a_released_folder_with_its_stats(released):
     assert read_norm_stats(files.stats_path)["action"].q99 == (3.0,) * 26
 
 
-def test_release_stats_start_a_fine_tune_where_widths_agree():
+def test_release_stats_start_a_fine_tune_where_widths_agree(tmp_path):
     from policy.data.normalize import NormStats
     from policy.train.trainer import release_start_stats
 
@@ -248,6 +255,12 @@ def test_release_stats_start_a_fine_tune_where_widths_agree():
     assert out["action"].q99 == (3.0,) * 26 and out["action"].valid == valid  # the data's DoFs stay
     assert out["observation.state/a"] == data["observation.state/a"]  # 14-D: no release slot to take
     assert out["observation.state/b"].q01 == (-1.0,) * 26
+    # statistics per chunk row (from scratch) give way to the release's one q01/q99 per dimension,
+    # and never reach the released layout, whose normaliser has no rows
+    rows = {**data, "action": NormStats((0.0,) * 52, (1.0,) * 52, valid, 50, rows=2)}
+    assert release_start_stats(rows, release)["action"] == NormStats((-2.0,) * 26, (3.0,) * 26, valid, 50)
+    with pytest.raises(PolicyError, match="per chunk row"):
+        write_release_stats(tmp_path, rows, None)
 
 
 # -- the release's tokenizer: placeholders, folder tokenizers, round trip, id agreement ---------------

@@ -30,6 +30,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         source=args.source,
         oracle=args.oracle,
         dataset=args.dataset,
+        action_stats=args.action_stats,
         horizon=args.horizon,
     )
 
@@ -114,6 +115,13 @@ def add_eval_parser(sub) -> argparse.ArgumentParser:
         "through the same chunk execution path and are compared with their reference",
     )
     p.add_argument("--dataset", default=None, help="the dataset the replay oracle replays (its first --episodes)")
+    p.add_argument(
+        "--action-stats",
+        choices=("pooled", "rows"),
+        default="pooled",
+        help="with --oracle replay: normalise the replayed chunks as training does with "
+        "`--action-stats` pooled (the default) or per chunk row",
+    )
     p.add_argument("--task", action="append", default=None, help="task to evaluate (repeatable)")
     p.add_argument(
         "--suite",

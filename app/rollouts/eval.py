@@ -40,6 +40,7 @@ class EvalConfig:
     horizon: int | None = None  # chunk rows executed before the next chunk takes over; None = the checkpoint's
     oracle: str | None = None  # "expert" / "replay" instead of a checkpoint (app.rollouts.oracles)
     dataset: str | None = None  # the recorded dataset the replay oracle replays
+    action_stats: str = "pooled"  # the replay oracle's action quantiles: "pooled" or per chunk "rows"
 
     def __post_init__(self) -> None:
         from app.rollouts.oracles import ORACLES
@@ -50,6 +51,8 @@ class EvalConfig:
             raise AppError("evaluation needs a --checkpoint (or an --oracle)")
         if self.oracle == "replay" and not self.dataset:
             raise AppError("the replay oracle needs --dataset DIR (a studio-recorded dataset)")
+        if self.action_stats not in ("pooled", "rows"):
+            raise AppError(f"unknown action_stats {self.action_stats!r}; valid: pooled, rows")
         if not self.tasks and self.oracle != "replay":
             raise AppError("evaluation needs at least one --task")
         if self.episodes < 1:
@@ -76,7 +79,7 @@ def _init_worker(config: EvalConfig) -> None:
     if config.oracle == "replay":
         from app.rollouts.oracles import replay_episodes
 
-        _POLICY = replay_episodes(config.dataset)[0]  # the training set; each episode makes its oracle
+        _POLICY = replay_episodes(config.dataset, row_stats=config.action_stats == "rows")[0]  # each episode's oracle
     elif config.oracle is None:
         from app.rollouts.policy_worker import ThreadPolicy
         from policy.inference import InferenceConfig, load_policy

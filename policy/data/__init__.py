@@ -13,7 +13,15 @@ from policy.data.chunks import (
     hold_chunk,
 )
 from policy.data.mapping import ArmFields, IndexField, PoseField, SourceMapping, wall_studio_mapping
-from policy.data.normalize import NormStats, compute_stats, load_stats, normalize, save_stats, unnormalize
+from policy.data.normalize import (
+    NormStats,
+    compute_row_stats,
+    compute_stats,
+    load_stats,
+    normalize,
+    save_stats,
+    unnormalize,
+)
 from policy.data.pipeline import STATS_FILE, PipelineConfig, TrainingSet, WallDataset, make_loader
 from policy.data.sampling import (
     Draw,
@@ -50,6 +58,7 @@ __all__ = [
     "absolute_actions",
     "action_chunk",
     "chunk_to_absolute",
+    "compute_row_stats",
     "compute_stats",
     "filter_stationary",
     "frame_actions",

@@ -1,5 +1,10 @@
 """Per-dimension q01/q99 normalisation of actions and proprioception: [q01, q99] maps to [-1, 1].
 
+Action chunks may also carry statistics per chunk row (``NormStats.rows`` > 1, from
+:func:`compute_row_stats`): row ``k`` of every chunk is then mapped with the quantiles of row ``k``
+alone. A chunk-relative target grows with ``k`` (row 0 is about a tick of motion, row 29 a second's),
+so pooled quantiles squeeze the early rows into a sliver of [-1, 1] and clamp the late ones.
+
 Proprioception and action targets are clamped to [-1, 1] (``policy.data.pipeline.ACTION_CLIP`` says
 what clamping actions costs and why it stays); ``clip=None`` leaves a value unclamped.
 
@@ -30,25 +35,41 @@ Array = TypeVar("Array", np.ndarray, torch.Tensor)
 
 @dataclass(frozen=True)
 class NormStats:
-    """Quantile bounds per dimension; ``valid[d]`` False marks an unused (masked) DoF."""
+    """Quantile bounds per dimension; ``valid[d]`` False marks an unused (masked) DoF.
+
+    With ``rows`` > 1 the bounds are per chunk row and dimension, flattened row-major
+    (``rows * dim`` values each); ``valid`` stays per dimension.
+    """
 
     q01: tuple[float, ...]
     q99: tuple[float, ...]
     valid: tuple[bool, ...]
     count: int  # frames the statistics were computed from
+    rows: int = 1
 
     def __post_init__(self) -> None:
-        if not len(self.q01) == len(self.q99) == len(self.valid):
-            raise PolicyError(f"q01/q99/valid lengths differ: {len(self.q01)}, {len(self.q99)}, {len(self.valid)}")
+        if not isinstance(self.rows, int) or self.rows < 1:
+            raise PolicyError(f"stats rows must be a positive integer, got {self.rows!r}")
+        if not len(self.q01) == len(self.q99) == self.rows * len(self.valid):
+            raise PolicyError(
+                f"q01/q99 must hold rows x dims = {self.rows} x {len(self.valid)} values, "
+                f"got {len(self.q01)} and {len(self.q99)}"
+            )
         if any(hi < lo for lo, hi in zip(self.q01, self.q99, strict=True)):
             raise PolicyError("every q99 must be >= its q01")
 
     @property
     def dim(self) -> int:
-        return len(self.q01)
+        return len(self.valid)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q01, q99), each (rows, dim)."""
+        shape = (self.rows, self.dim)
+        return np.reshape(self.q01, shape), np.reshape(self.q99, shape)
 
     def to_dict(self) -> dict:
-        return {"q01": list(self.q01), "q99": list(self.q99), "valid": list(self.valid), "count": self.count}
+        out = {"q01": list(self.q01), "q99": list(self.q99), "valid": list(self.valid), "count": self.count}
+        return out | ({"rows": self.rows} if self.rows > 1 else {})
 
     @classmethod
     def from_dict(cls, data: Mapping, name: str = "stats") -> NormStats:
@@ -60,6 +81,7 @@ class NormStats:
             tuple(float(v) for v in data["q99"]),
             tuple(bool(v) for v in data["valid"]),
             int(data["count"]),
+            int(data.get("rows", 1)),
         )
 
 
@@ -88,6 +110,35 @@ def compute_stats(
     )
 
 
+def compute_row_stats(
+    chunks: Sequence[np.ndarray], valid: Sequence[np.ndarray], quantiles: tuple[float, float] = (0.01, 0.99)
+) -> NormStats:
+    """q01/q99 per chunk row and dimension of (H_i, D) chunks with (H_i, D) validity.
+
+    Chunks may differ in length (sources at other rates); the statistics have the longest one's rows.
+    A dimension valid somewhere but never in some row (e.g. only padding there) takes its pooled
+    quantiles in that row.
+    """
+    if not chunks or len(chunks) != len(valid):
+        raise PolicyError(f"row stats need as many validity masks as chunks, got {len(chunks)} and {len(valid)}")
+    dim = chunks[0].shape[-1]
+    rows = max(c.shape[0] for c in chunks)
+    x = np.zeros((len(chunks), rows, dim))  # (N, H, D)
+    ok = np.zeros((len(chunks), rows, dim), dtype=bool)
+    for i, (c, v) in enumerate(zip(chunks, valid, strict=True)):
+        x[i, : len(c)] = c
+        ok[i, : len(c)] = np.broadcast_to(v, c.shape)
+    pooled = compute_stats(x.reshape(-1, dim), ok.reshape(-1, dim), quantiles)
+    lo, hi = np.array(pooled.q01), np.array(pooled.q99)
+    lo, hi = np.tile(lo, (rows, 1)), np.tile(hi, (rows, 1))  # (H, D)
+    for r in range(rows):
+        for d in np.flatnonzero(ok[:, r].any(axis=0)):
+            lo[r, d], hi[r, d], _ = _column_bounds(x[ok[:, r, d], r, d], quantiles)
+    return NormStats(
+        tuple(float(v) for v in lo.ravel()), tuple(float(v) for v in hi.ravel()), pooled.valid, len(chunks), rows
+    )
+
+
 def _column_bounds(column: np.ndarray, quantiles: tuple[float, float]) -> tuple[float, float, bool]:
     """(q_lo, q_hi, valid) of one dimension's valid values (n_d,); no values -> an unused DoF."""
     if column.size == 0:
@@ -109,11 +160,21 @@ def _like(t: torch.Tensor, original: Array) -> Array:
 
 
 def _bounds(stats: NormStats, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(low, half-range, valid, degenerate) per dimension, on ``t``'s dtype and device."""
+    """(low, half-range, valid, degenerate) per dimension — (D,), or (H, D) for an H-row chunk and
+    per-row stats — on ``t``'s dtype and device."""
     if t.ndim == 0 or t.shape[-1] != stats.dim:
         raise PolicyError(f"array's last dimension is {tuple(t.shape)[-1:]}; the stats have {stats.dim}")
-    lo = torch.tensor(stats.q01, dtype=torch.float64)
-    hi = torch.tensor(stats.q99, dtype=torch.float64)
+    q01, q99 = stats.bounds()  # (R, D)
+    if stats.rows > 1:
+        if t.ndim < 2:
+            raise PolicyError(
+                f"per-row stats ({stats.rows} rows) need (..., H, {stats.dim}) chunks, got {tuple(t.shape)}"
+            )
+        # rows past the statistics' last (a longer model horizon) take the last row's bounds
+        at = np.minimum(np.arange(t.shape[-2]), stats.rows - 1)
+        q01, q99 = q01[at], q99[at]
+    lo = torch.tensor(q01 if stats.rows > 1 else q01[0], dtype=torch.float64)
+    hi = torch.tensor(q99 if stats.rows > 1 else q99[0], dtype=torch.float64)
     degenerate = (hi - lo) < DEGENERATE
     half = torch.where(degenerate, 1.0, (hi - lo) / 2.0)
     valid = torch.tensor(stats.valid)

@@ -29,7 +29,7 @@ from policy.config import WallOSSConfig
 from policy.data.augment import random_shift
 from policy.data.bridge import BridgeGenerator
 from policy.data.chunks import Trajectory, absolute_actions, action_chunk
-from policy.data.normalize import NormStats, compute_stats, normalize, save_stats, unnormalize
+from policy.data.normalize import NormStats, compute_row_stats, compute_stats, normalize, save_stats, unnormalize
 from policy.data.sampling import EpisodeFrames, TrajectorySampler, power_sampling_counts
 from policy.data.seeding import loader_generator, worker_init_fn
 from policy.data.source import LeRobotSource
@@ -39,13 +39,12 @@ from policy.errors import PolicyError
 ACTION_STATS = "action"
 ABSOLUTE_STATS = "action.absolute"  # what the stationary filter compares; kept for reference
 STATS_FILE = "norm_stats.json"
-# Normalised action targets are clamped to [-1, 1]. q01/q99 pool every chunk row, so the clamp
-# shortens the fastest motion (41% of pot_lid's chunks over 50 demos lose part of their tail, and the
-# dataset-replay oracle replays them at 55-60% instead of 100%), yet trained policies learn more
-# with it: switch_pressing, seed 0, the same 50 demos and 6,607 steps, 80.5% held-out progress
-# clamped against 66.0% with a far bound of 10 (pot_lid: 44.9 / 46.9% against 40.5%, with 400 fewer
-# steps). Rows 20-29 carry the largest values and are never executed; statistics per chunk row
-# would bound them without cutting motion (not measured yet).
+# Normalised action targets are clamped to [-1, 1]. With quantiles pooled over every chunk row (the
+# default) the clamp shortens the fastest motion: the dataset-replay oracle replays pot_lid demos at
+# 60% instead of 100% unclamped. Yet trained policies learn more with it (switch_pressing, seed 0, the
+# same 50 demos and 6,607 steps: 80.5% clamped, 66.0% with a far bound of 10). Quantiles per chunk
+# row (``PipelineConfig.row_stats``) bound each row by its own reach and replay at 95%, but trained
+# policies scored 2-5 points lower with them (policy.train.config.RECIPES).
 ACTION_CLIP = 1.0
 
 
@@ -67,6 +66,7 @@ class PipelineConfig:
     # rounding (~1e-7 after the relative <-> absolute round trip); without a floor that noise would
     # be stretched to the whole [-1, 1] range and read as motion by the stationary filter.
     min_stats_range: float = 1e-3
+    row_stats: bool = False  # action quantiles per chunk row (policy.data.normalize) instead of pooled
     seed: int = 0
     train: bool = True  # proprio dropout/noise, random instruction choice and image augmentation
     image_shift: int = 0  # train-time random translation of each camera image, pixels (policy.data.augment)
@@ -166,8 +166,13 @@ class TrainingSet:
             absolute.append(absolute_actions(traj))
             absolute_valid.append(np.broadcast_to(traj.dof_mask, (n, traj.dof_mask.size)))
         floor = self.config.min_stats_range
+        action = (
+            compute_row_stats(chunks, valids)
+            if self.config.row_stats
+            else compute_stats(np.concatenate(chunks), np.concatenate(valids))
+        )
         stats = {
-            ACTION_STATS: widen(compute_stats(np.concatenate(chunks), np.concatenate(valids)), floor),
+            ACTION_STATS: widen(action, floor),
             ABSOLUTE_STATS: widen(compute_stats(np.concatenate(absolute), np.concatenate(absolute_valid)), floor),
         }
         for src in self.sources:
@@ -285,12 +290,12 @@ class TrainingSet:
 
 def widen(stats: NormStats, min_range: float) -> NormStats:
     """Stats whose valid dimensions span at least ``min_range`` (narrower ones grow about their middle)."""
-    lo, hi = np.array(stats.q01), np.array(stats.q99)
-    narrow = np.array(stats.valid) & (hi - lo < min_range)
+    lo, hi = stats.bounds()  # (R, D)
+    narrow = np.array(stats.valid)[None] & (hi - lo < min_range)
     mid = (lo + hi) / 2.0
     lo = np.where(narrow, mid - min_range / 2.0, lo)
     hi = np.where(narrow, mid + min_range / 2.0, hi)
-    return replace(stats, q01=tuple(float(v) for v in lo), q99=tuple(float(v) for v in hi))
+    return replace(stats, q01=tuple(float(v) for v in lo.ravel()), q99=tuple(float(v) for v in hi.ravel()))
 
 
 class WallDataset(torch.utils.data.IterableDataset):

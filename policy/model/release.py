@@ -564,6 +564,12 @@ def _stat_tensors(stats: Mapping[str, NormStats], features: tuple[str, ...]) -> 
 
 def write_release_stats(directory: Path, stats: Mapping[str, NormStats], processors: Mapping[str, dict] | None) -> None:
     """LeRobot's processor files: the normaliser reads state and action, the unnormaliser action."""
+    per_row = [f for f in (STATE_FEATURE, ACTION_FEATURE) if f in stats and stats[f].rows > 1]
+    if per_row:
+        raise PolicyError(
+            f"{per_row} hold quantiles per chunk row; LeRobot's normaliser in the released layout takes one "
+            "q01/q99 per dimension (train from a release with its statistics, or with pooled ones)"
+        )
     features = {
         f: {"type": "STATE" if f == STATE_FEATURE else "ACTION", "shape": [stats[f].dim]}
         for f in (STATE_FEATURE, ACTION_FEATURE)

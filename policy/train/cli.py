@@ -72,6 +72,12 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         help="chunk rows a rollout of this checkpoint executes before it re-plans, saved with it "
         "(default: 20 from scratch, one second when fine-tuning; `wall-studio eval --horizon` overrides)",
     )
+    p.add_argument(
+        "--action-stats",
+        choices=("rows", "pooled"),
+        help="normalise action targets with q01/q99 pooled over the chunk rows (default, as the released "
+        "normaliser does) or per chunk row (not with a released --init)",
+    )
     p.add_argument("--batch-size", type=int, help="samples per step and process (default 8)")
     p.add_argument("--warmup-steps", type=int, help="linear warm-up steps (default 10%% of the steps, at most 100)")
     p.add_argument("--seed", type=int, help="seed of data order, noise and init (default 0)")
@@ -103,7 +109,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         "head frozen, 4 px random image shifts, rollouts re-plan every 20 chunk rows and act with a 0.998 "
         "moving average of the weights); with --init it fine-tunes (the report's lr 5e-5, nothing frozen, "
         "no shifts, one-second chunks executed whole, no average). --lr, --[no-]freeze-embeddings, "
-        "--image-shift, --execute-rows and --ema-decay override the recipe."
+        "--image-shift, --execute-rows, --ema-decay and --action-stats override the recipe."
     )
     return p
 

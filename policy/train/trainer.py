@@ -220,14 +220,20 @@ class Trainer:
         sources = open_sources(cfg.datasets)
         base = WallOSSConfig.preset(cfg.preset).with_fps(common_fps(sources))
         stats = load_stats(self.resume_from.stats_path) if self.resume_from is not None else None
+        self.release_init = self._release_init()
         pipeline = PipelineConfig(
             multimodal_ratio=cfg.mm_ratio,
             seed=cfg.seed,
             image_shift=cfg.image_shift,
             epoch_trajectories=epoch_size(sources, info.world_size),
+            row_stats=cfg.action_stats == "rows",
         )
+        if self.release_init is not None and cfg.action_stats == "rows":
+            raise PolicyError(
+                "--action-stats rows cannot fine-tune a released Wall-OSS-0.5: its layout (and LeRobot's "
+                "normaliser reading it) holds one q01/q99 per dimension; use --action-stats pooled"
+            )
         self.training_set = TrainingSet(sources, base, pipeline, stats)
-        self.release_init = self._release_init()
         if self.release_init is not None and stats is None and cfg.init_stats == "release":
             self.training_set.stats = release_start_stats(
                 self.training_set.stats, read_release_stats(self.release_init)

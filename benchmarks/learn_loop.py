@@ -3,8 +3,11 @@
     .venv/bin/python benchmarks/learn_loop.py --task switch_pressing --episodes 50             # Wall-OSS cpu preset
     .venv/bin/python benchmarks/learn_loop.py --task switch_pressing --episodes 50 --policy wall act
     .venv/bin/python benchmarks/learn_loop.py --task pot_lid_covering --episodes 50 --image-size 112 \
-        --preset cpu84 --steps 3600 --minutes 44 --eval-every 11                            # pick-and-place
+        --preset cpu84 --steps 6400 --minutes 44 --eval-every 11                            # pick-and-place
     .venv/bin/python benchmarks/learn_loop.py --smoke                                       # seconds: CI's version
+
+pot_lid_covering at 6,400 steps: 52.0% held-out progress in 34 min with its demos (seed 0, a fast day
+of this machine; 3,600 steps scored 43.5% in 23 min, and took 61 min on a slower day).
 
 Demos use layout seeds ``1000 + i``; evaluation uses seeds ``0 .. eval_episodes - 1``, never seen in
 training. Every ``--eval-every`` minutes of training the newest checkpoint is evaluated on those

@@ -335,7 +335,7 @@ def main() -> None:
         "--action-stats",
         choices=("rows", "pooled"),
         default=None,
-        help="Wall-OSS action quantiles (default: the recipe's, pooled)",
+        help="Wall-OSS action quantiles (default: pooled)",
     )
     ap.add_argument("--tokenizer-steps", type=int, default=300)
     ap.add_argument("--tokenizer", default=None, help="a saved action-tokenizer folder (default: fit one on the demos)")

@@ -224,14 +224,15 @@ def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):
     np.testing.assert_allclose(back[valid][:, mask], chunk[valid][:, mask], atol=1e-5)
 
 
-@pytest.mark.parametrize("row_stats", [True, False])
-def test_training_chunks_are_clamped_at_their_rows_quantiles(source, config, training_set, row_stats):
+@pytest.mark.parametrize("kind", ["rows", "pooled"])
+def test_training_chunks_are_clamped_at_their_rows_quantiles(source, config, training_set, kind):
     """Action quantiles are pooled over the chunk rows by default (per row on request): a training
     target is its chunk's normalisation clamped to [-1, 1] (ACTION_CLIP), and wherever it is not
     clamped it unnormalises back to the recorded chunk. Per row, row 0 spans less than the last row."""
-    tset = TrainingSet([source], config, PipelineConfig(seed=1, row_stats=True)) if row_stats else training_set
+    row_stats = kind == "rows"
+    tset = TrainingSet([source], config, PipelineConfig(seed=1, action_stats=kind)) if row_stats else training_set
     stats = tset.stats[ACTION_STATS]
-    assert ACTION_CLIP == 1.0 and not PipelineConfig().row_stats
+    assert ACTION_CLIP == 1.0 and PipelineConfig().action_stats == "pooled"
     assert stats.rows == (tset.horizon(source) if row_stats else 1)
     if row_stats:
         q01, q99 = stats.bounds()

@@ -82,7 +82,7 @@ def test_config_validation_names_choices(tmp_path):
     assert saved.resumed_with({"out": "/moved/run"}).out == "/moved/run"  # a moved run resumes where it lies
     with pytest.raises(PolicyError, match="choices: auto, on, off"):
         TrainConfig(datasets=("x",), out=str(tmp_path), fsdp="maybe")
-    with pytest.raises(PolicyError, match="choices: rows, pooled"):
+    with pytest.raises(PolicyError, match="choices: pooled, rows"):
         TrainConfig(datasets=("x",), out=str(tmp_path), action_stats="median")
     # action quantiles pooled over the chunk rows in both recipes (measured: RECIPES), per row on request
     assert TrainConfig(datasets=("x",), out=str(tmp_path)).action_stats == "pooled"

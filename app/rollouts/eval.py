@@ -44,6 +44,7 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         from app.rollouts.oracles import ORACLES
+        from policy.data.normalize import ACTION_STATS_KINDS
 
         if self.oracle is not None and self.oracle not in ORACLES:
             raise AppError(f"unknown oracle {self.oracle!r}; valid: {', '.join(ORACLES)}")
@@ -51,8 +52,8 @@ class EvalConfig:
             raise AppError("evaluation needs a --checkpoint (or an --oracle)")
         if self.oracle == "replay" and not self.dataset:
             raise AppError("the replay oracle needs --dataset DIR (a studio-recorded dataset)")
-        if self.action_stats not in ("pooled", "rows"):
-            raise AppError(f"unknown action_stats {self.action_stats!r}; valid: pooled, rows")
+        if self.action_stats not in ACTION_STATS_KINDS:
+            raise AppError(f"unknown action_stats {self.action_stats!r}; valid: {', '.join(ACTION_STATS_KINDS)}")
         if not self.tasks and self.oracle != "replay":
             raise AppError("evaluation needs at least one --task")
         if self.episodes < 1:
@@ -79,7 +80,7 @@ def _init_worker(config: EvalConfig) -> None:
     if config.oracle == "replay":
         from app.rollouts.oracles import replay_episodes
 
-        _POLICY = replay_episodes(config.dataset, row_stats=config.action_stats == "rows")[0]  # each episode's oracle
+        _POLICY = replay_episodes(config.dataset, action_stats=config.action_stats)[0]  # each episode's oracle
     elif config.oracle is None:
         from app.rollouts.policy_worker import ThreadPolicy
         from policy.inference import InferenceConfig, load_policy

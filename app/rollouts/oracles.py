@@ -131,7 +131,7 @@ class ReplayOracle:
         raise AppError("an oracle policy has no text pathway")
 
 
-def replay_episodes(dataset: str, episodes: int | None = None, row_stats: bool = False) -> tuple[Any, list[dict]]:
+def replay_episodes(dataset: str, episodes: int | None = None, action_stats: str = "pooled") -> tuple[Any, list[dict]]:
     """The training set of ``dataset`` and, per episode to replay, its task, robot, seed and demo progress."""
     from pathlib import Path
 
@@ -143,7 +143,7 @@ def replay_episodes(dataset: str, episodes: int | None = None, row_stats: bool =
     fps = sources[0].fps
     # Only the action horizon of the model config matters here: one second of the dataset's frames.
     model = WallOSSConfig.preset("debug").with_fps(fps)
-    tset = TrainingSet(sources, model, PipelineConfig(horizon=fps, row_stats=row_stats))
+    tset = TrainingSet(sources, model, PipelineConfig(horizon=fps, action_stats=action_stats))
     rows = []
     for i, info in enumerate(sources[0].episodes):
         ann = info.annotation

@@ -14,6 +14,7 @@ from policy.data.chunks import (
 )
 from policy.data.mapping import ArmFields, IndexField, PoseField, SourceMapping, wall_studio_mapping
 from policy.data.normalize import (
+    ACTION_STATS_KINDS,
     NormStats,
     compute_row_stats,
     compute_stats,
@@ -36,6 +37,7 @@ from policy.data.source import EpisodeInfo, LeRobotSource
 from policy.data.stationary import StationaryResult, filter_stationary
 
 __all__ = [
+    "ACTION_STATS_KINDS",
     "ArmFields",
     "BridgeGenerator",
     "BridgeQA",

@@ -17,6 +17,7 @@ to 0, and never influence the quantiles of other dimensions.
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ import torch
 from policy.errors import PolicyError
 
 FORMAT = "wall-studio/norm-stats-v1"
+ACTION_STATS_KINDS = ("pooled", "rows")  # action quantiles over all chunk rows, or per chunk row
 DEGENERATE = 1e-8  # a dimension whose q99 - q01 is below this is constant: it maps to 0
 
 Array = TypeVar("Array", np.ndarray, torch.Tensor)
@@ -129,11 +131,11 @@ def compute_row_stats(
         x[i, : len(c)] = c
         ok[i, : len(c)] = np.broadcast_to(v, c.shape)
     pooled = compute_stats(x.reshape(-1, dim), ok.reshape(-1, dim), quantiles)
-    lo, hi = np.array(pooled.q01), np.array(pooled.q99)
-    lo, hi = np.tile(lo, (rows, 1)), np.tile(hi, (rows, 1))  # (H, D)
-    for r in range(rows):
-        for d in np.flatnonzero(ok[:, r].any(axis=0)):
-            lo[r, d], hi[r, d], _ = _column_bounds(x[ok[:, r, d], r, d], quantiles)
+    with warnings.catch_warnings():  # a row and dimension with no valid value is NaN, then pooled
+        warnings.simplefilter("ignore", RuntimeWarning)
+        q = np.nanquantile(np.where(ok, x, np.nan), quantiles, axis=0)  # (2, H, D)
+    lo = np.where(np.isnan(q[0]), np.array(pooled.q01), q[0])
+    hi = np.where(np.isnan(q[1]), np.array(pooled.q99), q[1])
     return NormStats(
         tuple(float(v) for v in lo.ravel()), tuple(float(v) for v in hi.ravel()), pooled.valid, len(chunks), rows
     )
@@ -165,16 +167,15 @@ def _bounds(stats: NormStats, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tens
     if t.ndim == 0 or t.shape[-1] != stats.dim:
         raise PolicyError(f"array's last dimension is {tuple(t.shape)[-1:]}; the stats have {stats.dim}")
     q01, q99 = stats.bounds()  # (R, D)
-    if stats.rows > 1:
-        if t.ndim < 2:
-            raise PolicyError(
-                f"per-row stats ({stats.rows} rows) need (..., H, {stats.dim}) chunks, got {tuple(t.shape)}"
-            )
-        # rows past the statistics' last (a longer model horizon) take the last row's bounds
+    if stats.rows == 1:
+        q01, q99 = q01[0], q99[0]
+    elif t.ndim < 2:
+        raise PolicyError(f"per-row stats ({stats.rows} rows) need (..., H, {stats.dim}) chunks, got {tuple(t.shape)}")
+    else:  # rows past the statistics' last (a longer model horizon) take the last row's bounds
         at = np.minimum(np.arange(t.shape[-2]), stats.rows - 1)
         q01, q99 = q01[at], q99[at]
-    lo = torch.tensor(q01 if stats.rows > 1 else q01[0], dtype=torch.float64)
-    hi = torch.tensor(q99 if stats.rows > 1 else q99[0], dtype=torch.float64)
+    lo = torch.tensor(q01, dtype=torch.float64)
+    hi = torch.tensor(q99, dtype=torch.float64)
     degenerate = (hi - lo) < DEGENERATE
     half = torch.where(degenerate, 1.0, (hi - lo) / 2.0)
     valid = torch.tensor(stats.valid)

@@ -29,7 +29,15 @@ from policy.config import WallOSSConfig
 from policy.data.augment import random_shift
 from policy.data.bridge import BridgeGenerator
 from policy.data.chunks import Trajectory, absolute_actions, action_chunk
-from policy.data.normalize import NormStats, compute_row_stats, compute_stats, normalize, save_stats, unnormalize
+from policy.data.normalize import (
+    ACTION_STATS_KINDS,
+    NormStats,
+    compute_row_stats,
+    compute_stats,
+    normalize,
+    save_stats,
+    unnormalize,
+)
 from policy.data.sampling import EpisodeFrames, TrajectorySampler, power_sampling_counts
 from policy.data.seeding import loader_generator, worker_init_fn
 from policy.data.source import LeRobotSource
@@ -43,8 +51,8 @@ STATS_FILE = "norm_stats.json"
 # default) the clamp shortens the fastest motion: the dataset-replay oracle replays pot_lid demos at
 # 60% instead of 100% unclamped. Yet trained policies learn more with it (switch_pressing, seed 0, the
 # same 50 demos and 6,607 steps: 80.5% clamped, 66.0% with a far bound of 10). Quantiles per chunk
-# row (``PipelineConfig.row_stats``) bound each row by its own reach and replay at 95%, but trained
-# policies scored 2-5 points lower with them (policy.train.config.RECIPES).
+# row (``PipelineConfig.action_stats``) bound each row by its own reach and replay at 95%, but trained
+# policies scored 2-5 points lower with them (policy.train.config, above TrainConfig).
 ACTION_CLIP = 1.0
 
 
@@ -66,7 +74,7 @@ class PipelineConfig:
     # rounding (~1e-7 after the relative <-> absolute round trip); without a floor that noise would
     # be stretched to the whole [-1, 1] range and read as motion by the stationary filter.
     min_stats_range: float = 1e-3
-    row_stats: bool = False  # action quantiles per chunk row (policy.data.normalize) instead of pooled
+    action_stats: str = "pooled"  # action quantiles over all chunk rows, or per chunk "rows" (normalize)
     seed: int = 0
     train: bool = True  # proprio dropout/noise, random instruction choice and image augmentation
     image_shift: int = 0  # train-time random translation of each camera image, pixels (policy.data.augment)
@@ -74,6 +82,8 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.multimodal_ratio <= 1.0 or not 0.0 <= self.goal_probability <= 1.0:
             raise PolicyError("multimodal_ratio and goal_probability must lie in [0, 1]")
+        if self.action_stats not in ACTION_STATS_KINDS:
+            raise PolicyError(f"unknown action_stats {self.action_stats!r}; choices: {', '.join(ACTION_STATS_KINDS)}")
         if self.horizon is not None and self.horizon < 1:
             raise PolicyError(f"horizon must be >= 1 or None, got {self.horizon}")
 
@@ -168,7 +178,7 @@ class TrainingSet:
         floor = self.config.min_stats_range
         action = (
             compute_row_stats(chunks, valids)
-            if self.config.row_stats
+            if self.config.action_stats == "rows"
             else compute_stats(np.concatenate(chunks), np.concatenate(valids))
         )
         stats = {

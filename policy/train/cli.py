@@ -109,7 +109,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         "head frozen, 4 px random image shifts, rollouts re-plan every 20 chunk rows and act with a 0.998 "
         "moving average of the weights); with --init it fine-tunes (the report's lr 5e-5, nothing frozen, "
         "no shifts, one-second chunks executed whole, no average). --lr, --[no-]freeze-embeddings, "
-        "--image-shift, --execute-rows, --ema-decay and --action-stats override the recipe."
+        "--image-shift, --execute-rows and --ema-decay override the recipe."
     )
     return p
 

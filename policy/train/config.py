@@ -11,12 +11,12 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from policy.config import FlowConfig, WallOSSConfig
+from policy.data.normalize import ACTION_STATS_KINDS
 from policy.errors import PolicyError
 from policy.train.distributed import FSDP_CHOICES
 
 TOKENIZER_KINDS = ("rvq", "fast")
 INIT_STATS = ("release", "dataset")
-ACTION_STATS_KINDS = ("rows", "pooled")  # q01/q99 of action targets per chunk row, or over all rows
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,6 @@ class Recipe:
     image_shift: int  # train-time random image translation, pixels
     execute_rows: int | None  # chunk rows a rollout executes before it re-plans; None: one second
     ema_decay: float  # checkpoints' moving average of the weights, which rollouts use; 0: none
-    action_stats: str  # "rows" | "pooled" (policy.data.normalize)
 
 
 # Fine-tuning a pretrained Wall-OSS / Qwen2.5-VL: the report's learning rate, nothing frozen.
@@ -43,23 +42,19 @@ class Recipe:
 # 24.0 / 55.0 / 66.5% at steps 1250 / 1875 / 2500 (training seed 1), and 28.5 / 69.0 / 69.5% against
 # 17.5 / 40.0 / 72.5% (seed 2): far ahead before the cosine ends, a wash at its end. Fine-tuning keeps
 # none: a 4B model's fp32 copy is 17 GB.
-# Action targets are normalised with quantiles pooled over the chunk rows, both recipes; per chunk
+RECIPES = {
+    "fine-tune": Recipe(lr=5e-5, freeze_embeddings=False, image_shift=0, execute_rows=None, ema_decay=0.0),
+    "from-scratch": Recipe(lr=1e-3, freeze_embeddings=True, image_shift=4, execute_rows=20, ema_decay=0.998),
+}
+
+
+# ``TrainConfig.action_stats``: action targets are normalised with quantiles pooled over the chunk rows; per chunk
 # row (``--action-stats rows``, policy.data.normalize) replays pot_lid demos at 95% instead of 60%
 # (dataset-replay oracle, 0.1 s latency) but trained no better. Seed 0, the same demos and steps,
 # 20 held-out layouts, rows against pooled: switch_pressing (6,607 steps) 59.0 / 71.5 / 73.5 / 78.5%
 # against 51.5 / 54.5 / 59.5 / 80.5% at steps 1652 / 3304 / 4956 / 6607; pot_lid_covering (3,600
 # steps) 28.5 / 32.5 / 36.5 / 38.5% against 33.0 / 32.5 / 43.5 / 43.5% at 900 / 1800 / 2700 / 3600.
 # The released checkpoint's LeRobot normaliser pools them too.
-RECIPES = {
-    "fine-tune": Recipe(
-        lr=5e-5, freeze_embeddings=False, image_shift=0, execute_rows=None, ema_decay=0.0, action_stats="pooled"
-    ),
-    "from-scratch": Recipe(
-        lr=1e-3, freeze_embeddings=True, image_shift=4, execute_rows=20, ema_decay=0.998, action_stats="pooled"
-    ),
-}
-
-
 @dataclass(frozen=True)
 class TrainConfig:
     datasets: tuple[str, ...]
@@ -78,7 +73,7 @@ class TrainConfig:
     weight_decay: float = 0.01
     max_grad_norm: float = 1.0
     ema_decay: float | None = None  # checkpoints' weight average, which inference uses; 0: off; None: the recipe's
-    action_stats: str | None = None  # "rows" | "pooled" action quantiles; None: the recipe's
+    action_stats: str = "pooled"  # action quantiles over the chunk rows, or per chunk "rows" (measured: above)
     seed: int = 0
     flow_only: bool = False  # ablation: no action-token CE
     stop_gradient: bool = False  # ablation: flow loss does not reach the VL expert
@@ -96,7 +91,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         # Unset recipe fields take the recipe's value, so a saved config holds what actually ran.
         recipe = RECIPES[self.recipe]
-        for name in ("lr", "freeze_embeddings", "image_shift", "execute_rows", "ema_decay", "action_stats"):
+        for name in ("lr", "freeze_embeddings", "image_shift", "execute_rows", "ema_decay"):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, getattr(recipe, name))
         if self.action_stats not in ACTION_STATS_KINDS:
@@ -160,8 +155,7 @@ class TrainConfig:
         unknown = sorted(set(data) - names)
         if unknown:
             raise PolicyError(f"unknown train-config keys {unknown}; keys: {', '.join(sorted(names))}")
-        # saved before averaging / per-row statistics existed: those runs kept no average, pooled rows
-        data = {"ema_decay": 0.0, "action_stats": "pooled", **data}
+        data = {"ema_decay": 0.0, **data}  # saved before averaging existed: those runs kept none
         return cls(**{**data, "datasets": tuple(data["datasets"])})
 
     def resumed_with(self, given: dict[str, Any]) -> TrainConfig:

@@ -226,7 +226,7 @@ class Trainer:
             seed=cfg.seed,
             image_shift=cfg.image_shift,
             epoch_trajectories=epoch_size(sources, info.world_size),
-            row_stats=cfg.action_stats == "rows",
+            action_stats=cfg.action_stats,
         )
         if self.release_init is not None and cfg.action_stats == "rows":
             raise PolicyError(

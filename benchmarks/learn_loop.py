@@ -6,8 +6,8 @@
         --preset cpu84 --steps 6400 --minutes 44 --eval-every 11                            # pick-and-place
     .venv/bin/python benchmarks/learn_loop.py --smoke                                       # seconds: CI's version
 
-pot_lid_covering at 6,400 steps: 52.0% held-out progress in 34 min with its demos (seed 0, a fast day
-of this machine; 3,600 steps scored 43.5% in 23 min, and took 61 min on a slower day).
+Seed 0, 20 held-out layouts, a fast day of this machine: switch_pressing 72.5% in 30 min with its
+demos; pot_lid_covering at 6,400 steps 61.5% in 35 min (3,600 steps took 61 min on a slower day).
 
 Demos use layout seeds ``1000 + i``; evaluation uses seeds ``0 .. eval_episodes - 1``, never seen in
 training. Every ``--eval-every`` minutes of training the newest checkpoint is evaluated on those

@@ -9,9 +9,11 @@ prints, every ``--every`` ticks, each arm's distance between the commanded and t
 Measured (pot_lid_covering, 112², seed 1000): with training targets clipped at the action quantiles,
 raw rows at one tick of latency lifted the right arm ~31 mm short while the lid was carried, an offset
 that then stayed (progress 50%). Unclipped, raw rows stay within 0.8 mm at latencies 0 and one tick
-(100%). Smoothed at latency 0, the lookahead (the path aims one row ahead) still leaves 32.7 mm at
-frame 170 and 50%: re-plans anchor on a pose that leads the demo's. (Training clamps targets at the
-quantiles again: trained policies learned more so, ``policy.data.pipeline.ACTION_CLIP``.)
+(100%). Smoothed at latency 0, the path aims one row ahead and leads the demo by a tick; re-plans
+anchor on that lead and the lid is dropped (50%). Aiming at the tick's own row, the same episode
+covers the pot (100%), but trained policies scored lower so (``sim.chunk_executor`` keeps the lead
+and says by how much). (Training clamps targets at the quantiles again: trained policies learned
+more so, ``policy.data.pipeline.ACTION_CLIP``.)
 
 Run: ``MUJOCO_GL=egl .venv/bin/python benchmarks/replay_drift.py --dataset DIR [--episode 0]
 [--latency 0.034] [--raw] [--every 6]``

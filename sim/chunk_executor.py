@@ -10,6 +10,14 @@ the target is the chunk row one tick ahead with the chunk's own finite-differenc
 (clamped below the limit: ruckig rejects target velocities beyond it), then
 ``otg.update(inp, out); out.pass_to_input(inp)``: a jerk-limited motion that follows the chunk.
 
+Why one row ahead, measured on the same checkpoints and 20 held-out layouts at 0.1 s latency
+(``lookahead`` 0 / 1 / 2): pot_lid 40.0 / **52.0** / 52.5% and 57.5 / **61.5** / 59.0% (two runs),
+switch_pressing 74.5 / **80.5** / 70.5%. Aiming at the tick's own row keeps a demo's timing exactly:
+a replayed pot_lid demo then covers the pot at latency 0 too (dataset-replay oracle 100% instead of
+50%: one row ahead, each re-plan anchors on a pose that leads the demo's, and in open loop the lead
+adds up until the lid is lost). Trained policies correct that in closed loop, and they lose more
+without the lead than the replay gains, so the lead stays.
+
 Each coordinate follows its own row on its own (``Synchronization.No``). Ruckig's default makes
 every coordinate arrive together, at the pace of the slowest: a gripper closing mid-motion (every
 grasp) held the arm back by up to ~60 mm (``test_a_gripper_closing_mid_motion_does_not_hold_the_arm_back``).

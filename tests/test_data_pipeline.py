@@ -227,12 +227,12 @@ def test_normalisation_round_trip_and_saved_stats(training_set, tmp_path):
 @pytest.mark.parametrize("kind", ["rows", "pooled"])
 def test_training_chunks_are_clamped_at_their_rows_quantiles(source, config, training_set, kind):
     """Action quantiles are pooled over the chunk rows by default (per row on request): a training
-    target is its chunk's normalisation clamped to [-1, 1] (ACTION_CLIP), and wherever it is not
+    target is its chunk's normalisation clamped to [-1.5, 1.5] (ACTION_CLIP), and wherever it is not
     clamped it unnormalises back to the recorded chunk. Per row, row 0 spans less than the last row."""
     row_stats = kind == "rows"
     tset = TrainingSet([source], config, PipelineConfig(seed=1, action_stats=kind)) if row_stats else training_set
     stats = tset.stats[ACTION_STATS]
-    assert ACTION_CLIP == 1.0 and PipelineConfig().action_stats == "pooled"
+    assert ACTION_CLIP == 1.5 and PipelineConfig().action_stats == "pooled"
     assert stats.rows == (tset.horizon(source) if row_stats else 1)
     if row_stats:
         q01, q99 = stats.bounds()
@@ -245,11 +245,16 @@ def test_training_chunks_are_clamped_at_their_rows_quantiles(source, config, tra
             normed = tset.normalized_chunk(e, t)[0]
             raw = normalize(chunk, stats, clip=None)[valid][:, mask]
             beyond += int((np.abs(raw) > 1.0 + 1e-6).sum())
-            np.testing.assert_allclose(normed[valid][:, mask], np.clip(raw, -1.0, 1.0), atol=1e-6)
-            inside = np.abs(raw) <= 1.0
+            np.testing.assert_allclose(normed[valid][:, mask], np.clip(raw, -ACTION_CLIP, ACTION_CLIP), atol=1e-6)
+            inside = np.abs(raw) <= ACTION_CLIP
             back = tset.denormalize(normed)[valid][:, mask]
             np.testing.assert_allclose(back[inside], chunk[valid][:, mask][inside], atol=1e-5)
-    assert beyond > 0  # the fixture's episodes do move beyond their own q01/q99
+    assert beyond > 0  # the fixture's episodes move beyond their own q01/q99, and keep that motion
+    chunk, valid, mask = tset.chunk(0, 0)
+    with pytest.MonkeyPatch.context() as mp:  # a motion five times the recorded one is clamped
+        mp.setattr(tset, "chunk", lambda e, t: (5 * chunk, valid, mask))
+        fast = tset.normalized_chunk(0, 0)[0][valid][:, mask]
+    assert np.abs(fast).max() == pytest.approx(ACTION_CLIP)
 
 
 def test_stationary_filter_drops_the_pause(training_set):

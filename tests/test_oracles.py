@@ -72,9 +72,9 @@ def test_expert_oracle_matches_the_expert_and_rejects_nothing(smooth, latency):
 @pytest.mark.parametrize("task,seed,stats", [(TASK, 11, "pooled"), ("pot_lid_covering", 1000, "rows")])
 def test_replay_oracle_reproduces_a_recorded_demo(tmp_path, task, seed, stats):
     """A press, and a pick-and-place (grasp, carry, release) through chunk-relative targets. (What
-    cuts pot_lid replays to 60%, targets clamped at quantiles pooled over every chunk row of 50 demos,
-    needs many episodes to show: one demo's own quantiles replay it in full either way;
-    ``test_training_chunks_are_clamped_at_their_rows_quantiles`` pins that clamp, pooled and per row.)"""
+    cut pot_lid replays to 60%, targets clamped at 1.0 with quantiles pooled over every chunk row of
+    50 demos, needs many episodes to show: one demo's own quantiles replay it in full either way;
+    ``test_training_chunks_are_clamped_at_their_rows_quantiles`` pins the clamp, pooled and per row.)"""
     from collection import record_demos
 
     demos = record_demos(task, "aloha", 1, tmp_path, seed=seed, image_size=SIZE, progress=False, vcodec="h264")

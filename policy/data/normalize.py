@@ -5,8 +5,8 @@ Action chunks may also carry statistics per chunk row (``NormStats.rows`` > 1, f
 alone. A chunk-relative target grows with ``k`` (row 0 is about a tick of motion, row 29 a second's),
 so pooled quantiles squeeze the early rows into a sliver of [-1, 1] and clamp the late ones.
 
-Proprioception and action targets are clamped to [-1, 1] (``policy.data.pipeline.ACTION_CLIP`` says
-what clamping actions costs and why it stays); ``clip=None`` leaves a value unclamped.
+Proprioception is clamped to [-1, 1] and action targets to ``policy.data.pipeline.ACTION_CLIP``
+(which says what clamping actions costs and why it stays); ``clip=None`` leaves a value unclamped.
 
 Statistics are computed once from the training arrays and saved as JSON beside the checkpoint, so
 inference unnormalises with exactly the numbers training used. Dimensions a dataset does not use

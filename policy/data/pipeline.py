@@ -47,13 +47,16 @@ from policy.errors import PolicyError
 ACTION_STATS = "action"
 ABSOLUTE_STATS = "action.absolute"  # what the stationary filter compares; kept for reference
 STATS_FILE = "norm_stats.json"
-# Normalised action targets are clamped to [-1, 1]. With quantiles pooled over every chunk row (the
-# default) the clamp shortens the fastest motion: the dataset-replay oracle replays pot_lid demos at
-# 60% instead of 100% unclamped. Yet trained policies learn more with it (switch_pressing, seed 0, the
-# same 50 demos and 6,607 steps: 80.5% clamped, 66.0% with a far bound of 10). Quantiles per chunk
-# row (``PipelineConfig.action_stats``) bound each row by its own reach and replay at 95%, but trained
-# policies scored 2-5 points lower with them (policy.train.config, above TrainConfig).
-ACTION_CLIP = 1.0
+# Normalised action targets are clamped to [-1.5, 1.5]. With quantiles pooled over every chunk row
+# (the default) a clamp shortens the fastest motion, mostly wrist rotation: at 1.0 the dataset-replay
+# oracle replays pot_lid demos at 60% (10 demos, 0.1 s latency), at 1.5 at 95%, at 2.0 and beyond at
+# 100%. Trained policies learn more with a clamp than without one (switch_pressing, seed 0, the same
+# 50 demos and 6,607 steps: 80.5% at 1.0, 66.0% at a far bound of 10). 1.5 against 1.0, seed 0, the
+# same demos and steps, 60 held-out layouts: pot_lid_covering (6,400 steps) 52.2% against 47.0%,
+# switch_pressing 71.8% against 79.7%: a wash between the two tasks, and 1.5 lets a demo be replayed.
+# Quantiles per chunk row (``PipelineConfig.action_stats``) also replay at 95% (clamped at 1.0), but
+# trained policies scored 2-5 points lower with them (policy.train.config, above TrainConfig).
+ACTION_CLIP = 1.5
 
 
 def state_stats_key(source: str) -> str:

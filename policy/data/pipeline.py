@@ -48,7 +48,7 @@ ACTION_STATS = "action"
 ABSOLUTE_STATS = "action.absolute"  # what the stationary filter compares; kept for reference
 STATS_FILE = "norm_stats.json"
 # Normalised action targets are clamped to [-1.5, 1.5]. With quantiles pooled over every chunk row
-# (the default) a clamp shortens the fastest motion, mostly wrist rotation: at 1.0 the dataset-replay
+# (the default) a clamp shortens the fastest motion, wrist rotation most: at 1.0 the dataset-replay
 # oracle replays pot_lid demos at 60% (10 demos, 0.1 s latency), at 1.5 at 95%, at 2.0 and beyond at
 # 100%. Trained policies learn more with a clamp than without one (switch_pressing, seed 0, the same
 # 50 demos and 6,607 steps: 80.5% at 1.0, 66.0% at a far bound of 10). 1.5 against 1.0, seed 0, the

@@ -8,7 +8,6 @@ each of which loads the policy once and answers on a thread.
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import time
@@ -101,7 +100,6 @@ def _episode_policy(job: EpisodeJob, env, config: EvalConfig):
     return _POLICY
 
 
-@functools.lru_cache(maxsize=4096)  # a sweep's conditions share each seed's reference (in-process workers)
 def expert_progress(task: str, robot: str, seed: int, fps: int, max_steps: int | None = None) -> float:
     """Task progress of the scripted expert acting directly (no chunks), the expert oracle's reference."""
     import sim

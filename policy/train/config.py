@@ -50,10 +50,11 @@ RECIPES = {
 
 # ``TrainConfig.action_stats``: action targets are normalised with quantiles pooled over the chunk rows; per chunk
 # row (``--action-stats rows``, policy.data.normalize) replays pot_lid demos at 95% instead of 60%
-# (dataset-replay oracle, 0.1 s latency, both with targets clamped at 1.0) but trained no better. Seed 0, the same demos and steps,
-# 20 held-out layouts, rows against pooled: switch_pressing (6,607 steps) 59.0 / 71.5 / 73.5 / 78.5%
-# against 51.5 / 54.5 / 59.5 / 80.5% at steps 1652 / 3304 / 4956 / 6607; pot_lid_covering (3,600
-# steps) 28.5 / 32.5 / 36.5 / 38.5% against 33.0 / 32.5 / 43.5 / 43.5% at 900 / 1800 / 2700 / 3600.
+# (dataset-replay oracle, 0.1 s latency, targets clamped at 1.0) but trained no better. Seed 0, the
+# same demos and steps, 20 held-out layouts, rows against pooled: switch_pressing (6,607 steps)
+# 59.0 / 71.5 / 73.5 / 78.5% against 51.5 / 54.5 / 59.5 / 80.5% at steps 1652 / 3304 / 4956 / 6607;
+# pot_lid_covering (3,600 steps) 28.5 / 32.5 / 36.5 / 38.5% against 33.0 / 32.5 / 43.5 / 43.5% at
+# 900 / 1800 / 2700 / 3600.
 # The released checkpoint's LeRobot normaliser pools them too.
 @dataclass(frozen=True)
 class TrainConfig:

@@ -15,9 +15,9 @@ Measured (10 seeds, all 28 tasks on every robot they support, the four condition
 chunk of 31,163 rejected or clipped, and 159 rows at >= 0.95 of the expert. Below it: table_setting
 smoothed at 0.1 s, 0.76 (6 of 10 episodes run out of the task's 600 ticks at 60%; the others finish
 in 472-487); table_wiping, 0.88 smoothed at latency 0 and 0.94 in its three other conditions.
-Run it with pools (the default ``--workers``): in one process (``--workers 0``) the resident memory
-grew ~25 MB an episode and the whole sweep was OOM-killed at 21 GB; the native allocation behind it
-was not found.
+A sweep in one process (``--workers 0``) used to grow ~25 MB an episode, until one was OOM-killed at
+21 GB: a process-wide cache in ``sim.tasks.predicates`` held every env's MjModel. It is keyed weakly
+now; 24 pot_lid episodes in one process peak at the same 1.1 GB as 12 (they grew 30 MB an episode).
 """
 
 from __future__ import annotations

@@ -449,3 +449,21 @@ def test_render_digest_sees_asset_changes():
     m.tex_data[0] ^= 1
     m.vis.global_.offwidth += 1
     assert render_digest(m) != base
+
+
+def test_closed_env_frees_its_model():
+    """Nothing process-wide keeps a closed env's MjModel alive (one did: an eval sweep in one
+    process grew ~25 MB per episode until it ran out of memory)."""
+    import gc
+    import weakref
+
+    from sim.tasks import predicates
+
+    env = make_env("aloha", "pot_lid_covering", seed=0, fps=30, image_size=(8, 8))
+    home = predicates.home_ee_base(env.view)  # the rubric's retract check caches this per model
+    assert predicates.home_ee_base(env.view) is home
+    model = weakref.ref(env.model)
+    env.close()
+    del env
+    gc.collect()
+    assert model() is None

@@ -5,6 +5,7 @@ All take a ``SimView`` and body names; positions are world-frame unless a name s
 
 from __future__ import annotations
 
+import weakref
 from typing import TYPE_CHECKING, Iterable, Sequence
 
 import numpy as np
@@ -80,7 +81,9 @@ def retracted(view: "SimView", home_base: dict[str, np.ndarray], bodies: Iterabl
     return arms_home(view, home_base, tol) and hands_empty(view, bodies)
 
 
-_HOME_CACHE: dict[int, tuple[object, dict[str, np.ndarray]]] = {}
+# Keyed weakly by the model: a strong key kept every env's MjModel (~12 MB) alive for the process's
+# life, which an in-process eval sweep grew by per episode until it ran out of memory.
+_HOME_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def home_ee_base(view: "SimView") -> dict[str, np.ndarray]:
@@ -91,10 +94,10 @@ def home_ee_base(view: "SimView") -> dict[str, np.ndarray]:
     """
     import mujoco
 
-    hit = _HOME_CACHE.get(id(view.model))
-    if hit is not None and hit[0] is view.model:
-        return hit[1]
     model = view.model
+    hit = _HOME_CACHE.get(model)
+    if hit is not None:
+        return hit
     scratch = mujoco.MjData(model)  # qpos0: the base at its home pose, lift and head at zero
     for info in view.robot.arms.values():
         for joint, q in zip(info.joints, info.home):
@@ -105,7 +108,7 @@ def home_ee_base(view: "SimView") -> dict[str, np.ndarray]:
     for arm in ARMS:
         site = model.site(view.robot.arms[arm].ee_site).id
         out[arm] = base_rot.T @ (scratch.site_xpos[site] - base_pos)
-    _HOME_CACHE[id(model)] = (model, out)
+    _HOME_CACHE[model] = out
     return out
 
 

@@ -12,9 +12,14 @@ progress against the expert acting directly on the same seeds, and the chunks ex
 rejected. The goal: >= 0.95 of the expert's progress everywhere, and no rejected chunk.
 
 Measured (10 seeds, all 28 tasks on every robot they support, the four conditions: 164 rows): no
-chunk of 31,163 rejected or clipped, and 159 rows at >= 0.95 of the expert. Below it: table_setting
-smoothed at 0.1 s, 0.76 (6 of 10 episodes run out of the task's 600 ticks at 60%; the others finish
-in 472-487); table_wiping, 0.88 smoothed at latency 0 and 0.94 in its three other conditions.
+chunk of 31,163 rejected or clipped, and 159 rows at >= 0.95 of the expert. The five below came
+from two tasks, both since fixed; every row of the two is now at 1.000:
+- table_setting smoothed at 0.1 s, 0.76: 6 of 10 hem grasps pressed the fingertips into the table,
+  and whether the bar snapped into the fingers turned on 0.4 mm of setpoint. The grasp now closes
+  6 mm higher (30 seeds at 0.1 s, 10 at 0).
+- table_wiping, 0.88-0.94: spots were missed while the cloth glided 0.1 mm over the table, since
+  MuJoCo lists a contact only on penetration; the rubric now asks for the cloth's lowest corner
+  within the contact tolerance (30 seeds, all four conditions).
 A sweep in one process (``--workers 0``) used to grow ~25 MB an episode, until one was OOM-killed at
 21 GB: a process-wide cache in ``sim.tasks.predicates`` held every env's MjModel. It is keyed weakly
 now; 24 pot_lid episodes in one process peak at the same 1.1 GB as 12 (they grew 30 MB an episode).

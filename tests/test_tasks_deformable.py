@@ -192,6 +192,30 @@ def test_cloth_on_a_stain_wipes_only_the_spots_under_it():
     assert np.all(env.data.mocap_pos[ids, 2] < Z)
 
 
+def test_a_cloth_gliding_just_over_the_table_wipes():
+    """Within the contact tolerance counts as touching, tilted or not: MuJoCo's contact list, which
+    appears only on penetration, made strokes hovering 0.1 mm up miss spots."""
+    env = _env("table_wiping", seed=2)
+    spot = wipe_mod.spot_points(env.layout)[:1]
+    _place_cloth(env, spot[0], dz=0.0003)
+    assert not env.view.in_contact("cloth", "table")  # what the rubric used to ask
+    assert wipe_mod.cloth_touches_table(env.view) and wipe_mod.cloth_on_table_over(env.view, spot).all()
+    _place_cloth(env, spot[0], dz=0.003)
+    assert not wipe_mod.cloth_touches_table(env.view)
+    # Tilted 10 degrees about its long axis: one edge dips 3 mm above, the centre being higher.
+    _place_cloth(env, spot[0], dz=0.0)
+    tilt = np.deg2rad(10.0)
+    adr = env.model.joint("cloth/free").qposadr[0]
+    env.data.qpos[adr + 3 : adr + 7] = [np.cos(tilt / 2), np.sin(tilt / 2), 0.0, 0.0]
+    h = wipe_mod.CLOTH_HALF
+    env.data.qpos[adr + 2] = Z + h[1] * np.sin(tilt) + h[2] * np.cos(tilt) + 0.0005  # its low edge 0.5 mm up
+    mujoco.mj_forward(env.model, env.data)
+    assert wipe_mod.cloth_touches_table(env.view)
+    env.data.qpos[adr + 2] += 0.002
+    mujoco.mj_forward(env.model, env.data)
+    assert not wipe_mod.cloth_touches_table(env.view)
+
+
 def test_stains_live_in_the_physics_state():
     env = _env("table_wiping", seed=0)
     saved = env.physics_state()

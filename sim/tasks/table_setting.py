@@ -346,7 +346,10 @@ class TableSetting(Task):
 # --- expert pieces -----------------------------------------------------------------------------------
 
 FINGERTIP = 0.0137  # from the EE down to the fingertips, pointing down
-HEM_GRASP = PickPlaceParams(grasp_dz=0.0015, hover=0.015, close_time=0.5)
+# The EE closes 7.5 mm over the bar's centre, its fingertips ~2 mm over the table. At 1.5 mm they
+# pressed into the table cloth, the fingers closed dragging on it, and whether the bar snapped into
+# them turned on a fraction of a millimetre: 6 of 10 expert-oracle folds at 0.1 s latency failed.
+HEM_GRASP = PickPlaceParams(grasp_dz=0.0075, hover=0.015, close_time=0.5)
 ARC = 1.0  # the corner's swing radius, a share of its distance from the fold line
 ARC_DEGREES = (35.0, 70.0, 105.0, 140.0, 180.0)
 # Half open: the fingers straddle a handle without landing on the plate's rim or a neighbour.

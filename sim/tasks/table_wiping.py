@@ -49,6 +49,7 @@ from sim.tasks.primitives import (
     top_down_rot,
     with_retreats,
 )
+from sim.view import CONTACT_TOLERANCE
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.view import SimView
@@ -91,9 +92,22 @@ def _stain(rng: np.random.Generator, centre: np.ndarray) -> list[list[float]]:
     return (centre + keep).round(4).tolist()
 
 
+def cloth_touches_table(view: "SimView") -> bool:
+    """The cloth's lowest corner is within :data:`CONTACT_TOLERANCE` of the table top.
+
+    Not ``view.in_contact``: MuJoCo lists a contact only once the geoms penetrate (their margin is
+    0), so a stroke gliding 0.1 mm over the table flickered in and out of contact and spots under it
+    were missed. A margin would make MuJoCo list it, but it also holds the cloth off the table by as
+    much (measured: a box rests 0.89 mm higher with a 1 mm margin, whatever its gap).
+    """
+    half = np.asarray(CLOTH_HALF)
+    bottom = view.body_pos("cloth")[2] - np.abs(view.body_rot("cloth")[2]) @ half  # lowest corner's z
+    return bool(bottom < scene.TABLE_HEIGHT + CONTACT_TOLERANCE)
+
+
 def cloth_on_table_over(view: "SimView", points: np.ndarray) -> np.ndarray:
     """(n,) which of the world xy ``points`` lie under the cloth while it touches the table."""
-    if not view.in_contact("cloth", "table"):
+    if not cloth_touches_table(view):
         return np.zeros(len(points), dtype=bool)
     rel = np.c_[points - view.body_pos("cloth")[:2], np.zeros(len(points))]  # (n, 3)
     local = rel @ view.body_rot("cloth")  # (n, 3) in the cloth's frame

@@ -202,6 +202,8 @@ def test_a_cloth_gliding_just_over_the_table_wipes():
     assert wipe_mod.cloth_touches_table(env.view) and wipe_mod.cloth_on_table_over(env.view, spot).all()
     _place_cloth(env, spot[0], dz=0.003)
     assert not wipe_mod.cloth_touches_table(env.view)
+    _place_cloth(env, spot[0], dz=-0.3)  # fallen under the table top
+    assert not wipe_mod.cloth_touches_table(env.view)
     # Tilted 10 degrees about its long axis: one edge dips 3 mm above, the centre being higher.
     _place_cloth(env, spot[0], dz=0.0)
     tilt = np.deg2rad(10.0)

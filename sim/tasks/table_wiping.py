@@ -102,7 +102,9 @@ def cloth_touches_table(view: "SimView") -> bool:
     """
     half = np.asarray(CLOTH_HALF)
     bottom = view.body_pos("cloth")[2] - np.abs(view.body_rot("cloth")[2]) @ half  # lowest corner's z
-    return bool(bottom < scene.TABLE_HEIGHT + CONTACT_TOLERANCE)
+    # From below: a soft contact sinks a few millimetres at most; further down, a dropped cloth is
+    # under the table top, not on it.
+    return bool(scene.TABLE_HEIGHT - 0.01 < bottom < scene.TABLE_HEIGHT + CONTACT_TOLERANCE)
 
 
 def cloth_on_table_over(view: "SimView", points: np.ndarray) -> np.ndarray:

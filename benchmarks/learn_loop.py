@@ -8,6 +8,8 @@
 
 Seed 0, 20 held-out layouts, a fast day of this machine: switch_pressing 72.5% in 30 min with its
 demos; pot_lid_covering at 6,400 steps 61.5% in 35 min (3,600 steps took 61 min on a slower day).
+switch_pressing with ``--seed 1 --steps 6607``: 60.0% (72.5% on 60 held-out layouts), 36.9 min beside a
+second run.
 LeRobot's ACT on the same pot_lid demos (``--policy act --minutes 32.5 --eval-every 8``, 112 px, the
 same one training thread): 557 steps in 32.6 min, 4.0% (12.0% at step 550); its L1 loss fell 0.65 -> 0.08.
 

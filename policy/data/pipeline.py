@@ -53,7 +53,9 @@ STATS_FILE = "norm_stats.json"
 # 100%. Trained policies learn more with a clamp than without one (switch_pressing, seed 0, the same
 # 50 demos and 6,607 steps: 80.5% at 1.0, 66.0% at a far bound of 10). 1.5 against 1.0, seed 0, the
 # same demos and steps, 60 held-out layouts: pot_lid_covering (6,400 steps) 52.2% against 47.0%,
-# switch_pressing 71.8% against 79.7%: a wash between the two tasks, and 1.5 lets a demo be replayed.
+# switch_pressing 71.8% against 79.7%; seed 1, switch_pressing: 72.5% against 83.0%. So 1.5 costs
+# switch_pressing ~9 points on two seeds and gains pot_lid ~5 on one; it is kept because at 1.0 the
+# pipeline's own chunks cannot replay a pot_lid demo (55% on 50 demos, 94% at 1.5).
 # Quantiles per chunk row (``PipelineConfig.action_stats``) also replay at 95% (clamped at 1.0), but
 # trained policies scored 2-5 points lower with them (policy.train.config, above TrainConfig).
 ACTION_CLIP = 1.5

@@ -55,7 +55,7 @@ STATS_FILE = "norm_stats.json"
 # same demos and steps, 60 held-out layouts: pot_lid_covering (6,400 steps) 52.2% against 47.0%,
 # switch_pressing 71.8% against 79.7%; seed 1, switch_pressing: 72.5% against 83.0%. So 1.5 costs
 # switch_pressing ~9 points on two seeds and gains pot_lid ~5 on one; it is kept because at 1.0 the
-# pipeline's own chunks cannot replay a pot_lid demo (55% on 50 demos, 94% at 1.5).
+# pipeline's own chunks cannot replay a pot_lid demo (50 demos: 55% at 1.0, 92% at 1.25, 94% at 1.5).
 # Quantiles per chunk row (``PipelineConfig.action_stats``) also replay at 95% (clamped at 1.0), but
 # trained policies scored 2-5 points lower with them (policy.train.config, above TrainConfig).
 ACTION_CLIP = 1.5

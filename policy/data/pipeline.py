@@ -56,6 +56,8 @@ STATS_FILE = "norm_stats.json"
 # switch_pressing 71.8% against 79.7%; seed 1, switch_pressing: 72.5% against 83.0%. So 1.5 costs
 # switch_pressing ~9 points on two seeds and gains pot_lid ~5 on one; it is kept because at 1.0 the
 # pipeline's own chunks cannot replay a pot_lid demo (50 demos: 55% at 1.0, 92% at 1.25, 94% at 1.5).
+# 1.25 is not a middle way: it trains switch_pressing no better than 1.5 (60 layouts, seeds 0 / 1:
+# 75.3% / 70.5%, against 71.8% / 72.5% at 1.5 and 79.7% / 83.0% at 1.0).
 # Quantiles per chunk row (``PipelineConfig.action_stats``) also replay at 95% (clamped at 1.0), but
 # trained policies scored 2-5 points lower with them (policy.train.config, above TrainConfig).
 ACTION_CLIP = 1.5

@@ -32,6 +32,7 @@ import argparse
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -159,11 +160,13 @@ def _probe_tokenizer(run: Path) -> str | None:
 def _calibrated_steps(args, dataset: str, run: Path) -> int:
     """Steps that fit the budget: time 60 steps of the same run on this machine, now.
 
-    The rate is the mean step time of the probe's second half. Its first steps decode every demo's
-    videos and build the bridge scenes for the first time (the trainer caches both), and a median
-    also misses the slower multimodal steps. The old 30-step median said 1.21 s/step for
-    pot_lid_covering, the run then averaged 0.65-0.70 s once warm and finished its 45-minute schedule
-    in 28 minutes; this probe said 0.89 s on the same data, still on the safe side.
+    The rate is the median step time of the probe's second half: its first steps decode every demo's
+    videos and build the bridge scenes for the first time (the trainer caches both), and its second
+    half still holds some of those. Ten earlier runs' own logs (their first 60 steps are the probe's),
+    switch_pressing and pot_lid_covering, one or two runs on the machine: that median would have
+    used 0.79-1.04 of the budget, the mean of the same steps 0.63-0.87 (the multimodal steps, slower
+    and within the run's mean, do not make up for the cold ones). A 40-minute budget thus overruns
+    by two minutes at worst, within the 60-minute goal.
     """
     probe = _probe_path(run)
     cmd = [
@@ -192,10 +195,10 @@ def _calibrated_steps(args, dataset: str, run: Path) -> int:
     subprocess.run(cmd, check=True, cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL)
     rows = [json.loads(line) for line in (probe / "metrics.jsonl").read_text().splitlines()]
     warm = [r["step_s"] for r in rows[PROBE_STEPS // 2 :]]
-    step_s = sum(warm) / len(warm)
+    step_s = statistics.median(warm)
     steps = max(10, int(60 * args.minutes / step_s))
     print(
-        f"calibration: {step_s:.3f} s/step (mean of the probe's last {len(warm)}) -> {steps} steps in "
+        f"calibration: {step_s:.3f} s/step (median of the probe's last {len(warm)}) -> {steps} steps in "
         f"{args.minutes:g} min",
         flush=True,
     )

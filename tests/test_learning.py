@@ -204,6 +204,31 @@ def test_learn_loop_smoke_trains_wall_and_act_and_evaluates_both(tmp_path):
         offline_error(report["results"]["act"]["run"], str(data), first=0)
 
 
+def test_the_calibration_times_the_probes_steady_steps(tmp_path, monkeypatch):
+    """A few slow steps left in the probe's second half (cold caches, multimodal batches) must not
+    shrink the budget: 10 minutes at a steady 0.25 s/step are 2,400 steps, whatever the outliers."""
+    import argparse
+    import importlib
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    learn_loop = importlib.import_module("learn_loop")
+    run = tmp_path / "runs" / "wall-co-training-action-s0"
+    times = [3.0] * 10 + [0.6] * 20 + [0.25] * 24 + [1.2] * 6  # cold, warming, steady with outliers
+
+    def fake_probe(cmd, **kwargs):
+        out = Path(cmd[cmd.index("--out") + 1])
+        out.mkdir(parents=True)
+        rows = [{"step": i + 1, "step_s": t} for i, t in enumerate(times)]
+        (out / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+    monkeypatch.setattr(learn_loop.subprocess, "run", fake_probe)
+    args = argparse.Namespace(
+        minutes=10.0, preset="cpu", batch_size=16, seed=0, tokenizer=None, tokenizer_steps=300,
+    )  # fmt: skip
+    assert len(times) == learn_loop.PROBE_STEPS
+    assert learn_loop._calibrated_steps(args, "data/ds", run) == 2400
+
+
 def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monkeypatch):
     """The calibration probe fits the tokenizer with the run's seed; the run loads that fit instead of
     fitting again. A fixed step count has no probe, so a stale probe folder is not picked up."""

@@ -162,7 +162,7 @@ def _calibrated_steps(args, dataset: str, run: Path) -> int:
 
     The rate is the median step time of the probe's second half: its first steps decode every demo's
     videos and build the bridge scenes for the first time (the trainer caches both), and its second
-    half still holds some of those. Ten earlier runs' own logs (their first 60 steps are the probe's),
+    half still holds some of those. Twelve runs' own logs (their first 60 steps are the probe's),
     switch_pressing and pot_lid_covering, one or two runs on the machine: that median would have
     used 0.79-1.04 of the budget, the mean of the same steps 0.63-0.87 (the multimodal steps, slower
     and within the run's mean, do not make up for the cold ones). A 40-minute budget thus overruns

@@ -6,8 +6,8 @@
         --preset cpu84 --steps 6400 --minutes 44 --eval-every 11                            # pick-and-place
     .venv/bin/python benchmarks/learn_loop.py --smoke                                       # seconds: CI's version
 
-Seed 0, 20 held-out layouts, a fast day of this machine: switch_pressing 72.5% in 30 min with its
-demos; pot_lid_covering at 6,400 steps 61.5% in 35 min (3,600 steps took 61 min on a slower day).
+Seed 0, 20 held-out layouts, a fast day of this machine: switch_pressing at 6,607 steps 72.5% in 30
+min with its demos; pot_lid_covering at 6,400 steps 61.5% in 35 min (3,600 steps took 61 min on a slower day).
 switch_pressing with ``--seed 1 --steps 6607``: 60.0% (72.5% on 60 held-out layouts), 36.9 min beside a
 second run.
 LeRobot's ACT on the same pot_lid demos (``--policy act --minutes 32.5 --eval-every 8``, 112 px, the

@@ -14,6 +14,18 @@ the same number of steps, and is scored on the same held-out layouts by ``benchm
 All runs share one action tokenizer, fitted once under ``ROOT/tokenizer_fit``. Each finished run is
 kept in ``ROOT/ablations.json``; a rerun skips what is there, so an interrupted sweep resumes. Runs
 go ``--parallel`` at a time, one core each (training is single-threaded).
+
+At the recipe's full budget (``--steps 6607``, switch_pressing, 50 demos, clamp 1.5; the final
+checkpoints also scored on 60 held-out layouts with ``wall-studio eval --episodes 60``), so far:
+
+    variant         seed 0: 20 / 60 layouts   seed 1: 20 / 60 layouts
+    co-training     70.0 / 73.8               50.0 / 63.2
+    flow-only       73.5 / 76.5               67.5 / 68.2
+    stop-gradient   58.5 / 53.5               -
+    velocity        80.5 / 77.0               -
+
+Stopping the gradient costs ~20 points; the rest lie within one seed's spread of each other (the two
+co-training seeds differ by 10.6 points on 60 layouts).
 """
 
 from __future__ import annotations

@@ -204,14 +204,20 @@ def test_learn_loop_smoke_trains_wall_and_act_and_evaluates_both(tmp_path):
         offline_error(report["results"]["act"]["run"], str(data), first=0)
 
 
-def test_the_calibration_times_the_probes_steady_steps(tmp_path, monkeypatch):
-    """A few slow steps left in the probe's second half (cold caches, multimodal batches) must not
-    shrink the budget: 10 minutes at a steady 0.25 s/step are 2,400 steps, whatever the outliers."""
-    import argparse
+@pytest.fixture
+def learn_loop(monkeypatch):
+    """The benchmark script as a module (benchmarks/ is not a package)."""
     import importlib
 
     monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
-    learn_loop = importlib.import_module("learn_loop")
+    return importlib.import_module("learn_loop")
+
+
+def test_the_calibration_times_the_probes_steady_steps(tmp_path, monkeypatch, learn_loop):
+    """A few slow steps left in the probe's second half (cold caches, multimodal batches) must not
+    shrink the budget: 10 minutes at a steady 0.25 s/step are 2,400 steps, whatever the outliers."""
+    import argparse
+
     run = tmp_path / "runs" / "wall-co-training-action-s0"
     times = [3.0] * 10 + [0.6] * 20 + [0.25] * 24 + [1.2] * 6  # cold, warming, steady with outliers
 
@@ -229,14 +235,11 @@ def test_the_calibration_times_the_probes_steady_steps(tmp_path, monkeypatch):
     assert learn_loop._calibrated_steps(args, "data/ds", run) == 2400
 
 
-def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monkeypatch):
+def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monkeypatch, learn_loop):
     """The calibration probe fits the tokenizer with the run's seed; the run loads that fit instead of
     fitting again. A fixed step count has no probe, so a stale probe folder is not picked up."""
     import argparse
-    import importlib
 
-    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
-    learn_loop = importlib.import_module("learn_loop")
     monkeypatch.setattr(learn_loop, "_calibrated_steps", lambda args, dataset, run: 120)
     run = tmp_path / "runs" / "wall-co-training-action-s3"
     (tmp_path / "runs" / ".wall-co-training-action-s3_probe" / "tokenizer").mkdir(parents=True)

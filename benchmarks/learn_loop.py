@@ -20,9 +20,11 @@ learning curve (held-out task progress against training minutes), printed and dr
 ``--policy wall act`` trains Wall-OSS and LeRobot's ACT (``policy.train.baseline``) side by side on
 the same dataset with the same budget, one core each, and prints both. Ablations of the report:
 ``--strategy co-training | flow-only | stop-gradient`` (§5.1), ``--loss action | velocity`` (§4.2).
-Without ``--steps``, a 60-step probe times this machine first; the run then loads the action tokenizer
-the probe fitted (same data, same seed) rather than fitting it again. ``--tokenizer DIR`` gives a
-saved one instead. A ``--root`` keeps the demos between runs (recorded once, reused when the dataset
+Without ``--steps``, a 60-step probe times this machine first (the median step of its warm half:
+``--minutes 12`` on switch_pressing beside two other training runs gave 1,503 steps in 10.8 min, 0.90
+of the budget, and 45.5% held out). The run then loads the action tokenizer the probe fitted (same
+data, same seed) rather than fitting it again; ``--tokenizer DIR`` gives a saved one instead. A
+``--root`` keeps the demos between runs (recorded once, reused when the dataset
 has enough episodes; the summary then says the demo time was not spent in this run).
 """
 

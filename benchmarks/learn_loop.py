@@ -137,6 +137,9 @@ def _train_command(policy: str, args, dataset: str, run: Path) -> list[str]:
         cmd += ["--ema-decay", str(args.ema_decay)]
     if args.action_stats:
         cmd += ["--action-stats", args.action_stats]
+    for flag in ("action_clip", "rotation_clip"):
+        if getattr(args, flag) is not None:
+            cmd += ["--" + flag.replace("_", "-"), str(getattr(args, flag))]
     if args.strategy == "flow-only":
         cmd.append("--flow-only")
     elif args.strategy == "stop-gradient":
@@ -345,6 +348,10 @@ def main() -> None:
         choices=("rows", "pooled"),
         default=None,
         help="Wall-OSS action quantiles (default: pooled)",
+    )
+    ap.add_argument("--action-clip", type=float, default=None, help="Wall-OSS target clamp (default: 1.5)")
+    ap.add_argument(
+        "--rotation-clip", type=float, default=None, help="its rotation dims alone (default: --action-clip)"
     )
     ap.add_argument("--tokenizer-steps", type=int, default=300)
     ap.add_argument("--tokenizer", default=None, help="a saved action-tokenizer folder (default: fit one on the demos)")

@@ -16,12 +16,21 @@ from policy.data.bridge import BridgeGenerator, body_geoms, model_image_size, pr
 from policy.data.chunks import action_chunk, chunk_to_absolute, frame_actions, hold_chunk
 from policy.data.mapping import SourceMapping, wall_studio_mapping
 from policy.data.normalize import load_stats, normalize, unnormalize
-from policy.data.pipeline import ACTION_CLIP, ACTION_STATS, PipelineConfig, TrainingSet, WallDataset, make_loader
+from policy.data.pipeline import (
+    ACTION_CLIP,
+    ACTION_STATS,
+    PipelineConfig,
+    TrainingSet,
+    WallDataset,
+    action_bounds,
+    make_loader,
+)
 from policy.data.source import LeRobotSource
 from policy.errors import PolicyError
 from policy.grounding import parse_groundings
 from policy.sequence import SequenceBuilder
 from sim import action_space as A
+from sim.action_space import ACTION_DIM, ARM_SLICES, ARMS
 from sim.rotations import axis_angle_to_matrix
 
 FPS = 10
@@ -255,6 +264,30 @@ def test_training_chunks_are_clamped_at_their_rows_quantiles(source, config, tra
         mp.setattr(tset, "chunk", lambda e, t: (5 * chunk, valid, mask))
         fast = tset.normalized_chunk(0, 0)[0][valid][:, mask]
     assert np.abs(fast).max() == pytest.approx(ACTION_CLIP)
+
+
+def test_rotation_targets_take_their_own_clamp(source, config, training_set):
+    """``rotation_clip`` bounds both arms' 6D rotation targets alone; every other target keeps
+    ``action_clip``, and an unset one clamps nothing more than the default does."""
+    bounds = action_bounds(1.5, 1.0)  # (26,)
+    rot = np.zeros(ACTION_DIM, bool)
+    for arm in ARMS:
+        rot[ARM_SLICES[arm][1]] = True
+    assert rot.sum() == 12 and np.all(bounds[rot] == 1.0) and np.all(bounds[~rot] == 1.5)
+    np.testing.assert_array_equal(action_bounds(), np.full(ACTION_DIM, ACTION_CLIP))
+    tset = TrainingSet([source], config, PipelineConfig(seed=1, rotation_clip=1.0), training_set.stats)
+    chunk, valid, mask = tset.chunk(0, 0)
+    for ts in (tset, training_set):  # a motion five times the recorded one overshoots every bound
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(ts, "chunk", lambda e, t: (5 * chunk, valid, mask))
+            normed = ts.normalized_chunk(0, 0)[0]
+        raw = normalize(5 * chunk, ts.stats[ACTION_STATS], clip=None)
+        limit = ts.action_bounds
+        np.testing.assert_allclose(normed, np.clip(raw, -limit, limit), atol=1e-6)
+    moved = mask.astype(bool) & (np.abs(raw) > 1.5).any(0)
+    assert (moved & rot).any() and (moved & ~rot).any()  # both kinds of dims are cut, each at its bound
+    with pytest.raises(PolicyError, match="action_clip must be a positive bound"):
+        PipelineConfig(action_clip=True)
 
 
 def test_stationary_filter_drops_the_pause(training_set):

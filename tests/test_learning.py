@@ -246,6 +246,7 @@ def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monk
     args = argparse.Namespace(
         steps=None, minutes=10.0, eval_every=5.0, preset="cpu", batch_size=16, seed=3, loss="action",
         tokenizer=None, tokenizer_steps=300, lr=None, strategy="co-training", ema_decay=None, action_stats=None,
+        action_clip=None, rotation_clip=None,
     )  # fmt: skip
 
     def flag(cmd, name):
@@ -265,3 +266,7 @@ def test_a_calibrated_learn_loop_trains_with_its_probes_tokenizer(tmp_path, monk
     assert "--action-stats" not in cmd  # the recipe's
     args.action_stats = "rows"
     assert flag(learn_loop._train_command("wall", args, "data/ds", run), "--action-stats") == "rows"
+    assert "--action-clip" not in cmd and "--rotation-clip" not in cmd  # the pipeline's clamp
+    args.rotation_clip = 1.0
+    cmd = learn_loop._train_command("wall", args, "data/ds", run)
+    assert (flag(cmd, "--rotation-clip"), flag(cmd, "--action-clip")) == ("1.0", None)

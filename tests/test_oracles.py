@@ -106,6 +106,10 @@ def test_oracle_configs_fail_clearly(capsys):
         EvalConfig(checkpoint=None, tasks=(), oracle="replay", dataset="d", action_stats="median")
     with pytest.raises(AppError, match="needs a --checkpoint"):
         EvalConfig(checkpoint=None, tasks=(TASK,))
+    with pytest.raises(AppError, match="set the replay oracle's clamp; a checkpoint keeps its own"):
+        EvalConfig(checkpoint="ckpt", tasks=(TASK,), rotation_clip=1.0)
+    with pytest.raises(AppError, match="action_clip must be a positive bound on normalised targets, got -1"):
+        EvalConfig(checkpoint=None, tasks=(), oracle="replay", dataset="d", action_clip=-1.0)
     assert cli_main(["eval", "--oracle", "replay", "--episodes", "1"]) == 2
     assert "needs --dataset" in capsys.readouterr().err
 

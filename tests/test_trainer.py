@@ -84,6 +84,8 @@ def test_config_validation_names_choices(tmp_path):
         TrainConfig(datasets=("x",), out=str(tmp_path), fsdp="maybe")
     with pytest.raises(PolicyError, match="choices: pooled, rows"):
         TrainConfig(datasets=("x",), out=str(tmp_path), action_stats="median")
+    with pytest.raises(PolicyError, match="rotation_clip must be a positive bound on normalised targets, got 0"):
+        TrainConfig(datasets=("x",), out=str(tmp_path), rotation_clip=0)
     # action quantiles pooled over the chunk rows in both recipes (measured: RECIPES), per row on request
     assert TrainConfig(datasets=("x",), out=str(tmp_path)).action_stats == "pooled"
     assert TrainConfig(datasets=("x",), out=str(tmp_path), init="ckpt").action_stats == "pooled"
@@ -111,11 +113,13 @@ def test_cli_maps_ablation_switches(tmp_path):
             "3e-4",
             "--action-stats",
             "pooled",
+            "--rotation-clip",
+            "1.0",
         ]
     )
     config, given = config_from_args(args)
     assert config.datasets == ("a", "b") and config.flow_only and not config.stop_gradient
-    assert config.action_stats == "pooled"
+    assert (config.action_stats, config.action_clip, config.rotation_clip) == ("pooled", 1.5, 1.0)
     assert (config.tokenizer, config.loss, config.lr, config.strategy) == ("fast", "velocity", 3e-4, "flow-only")
     assert "steps" not in given  # defaults are not "given", so --resume can tell them apart
     model_cfg = config.model_config(__import__("policy").WallOSSConfig.preset("debug"))

@@ -31,6 +31,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         oracle=args.oracle,
         dataset=args.dataset,
         action_stats=args.action_stats,
+        action_clip=args.action_clip,
+        rotation_clip=args.rotation_clip,
         horizon=args.horizon,
     )
 
@@ -121,6 +123,20 @@ def add_eval_parser(sub) -> argparse.ArgumentParser:
         default="pooled",
         help="with --oracle replay: normalise the replayed chunks as training does with "
         "`--action-stats` pooled (the default) or per chunk row",
+    )
+    p.add_argument(
+        "--action-clip",
+        type=float,
+        default=None,
+        help="with --oracle replay: clamp the replayed chunks' normalised targets as `wall-studio train "
+        "--action-clip` does (default: training's, 1.5)",
+    )
+    p.add_argument(
+        "--rotation-clip",
+        type=float,
+        default=None,
+        help="with --oracle replay: the clamp of the arms' rotation targets alone, as `wall-studio train "
+        "--rotation-clip` (default: --action-clip)",
     )
     p.add_argument("--task", action="append", default=None, help="task to evaluate (repeatable)")
     p.add_argument(

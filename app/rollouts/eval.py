@@ -41,6 +41,8 @@ class EvalConfig:
     oracle: str | None = None  # "expert" / "replay" instead of a checkpoint (app.rollouts.oracles)
     dataset: str | None = None  # the recorded dataset the replay oracle replays
     action_stats: str = "pooled"  # the replay oracle's action quantiles: "pooled" or per chunk "rows"
+    action_clip: float | None = None  # the replay oracle's clamp of normalised targets; None: training's default
+    rotation_clip: float | None = None  # ... of the arms' rotation targets alone; None: action_clip
 
     def __post_init__(self) -> None:
         from app.rollouts.oracles import ORACLES
@@ -54,10 +56,24 @@ class EvalConfig:
             raise AppError("the replay oracle needs --dataset DIR (a studio-recorded dataset)")
         if self.action_stats not in ACTION_STATS_KINDS:
             raise AppError(f"unknown action_stats {self.action_stats!r}; valid: {', '.join(ACTION_STATS_KINDS)}")
+        self._check_clips()
         if not self.tasks and self.oracle != "replay":
             raise AppError("evaluation needs at least one --task")
         if self.episodes < 1:
             raise AppError(f"--episodes must be >= 1, got {self.episodes}")
+
+    def _check_clips(self) -> None:
+        if self.action_clip is None and self.rotation_clip is None:
+            return
+        if self.oracle != "replay":
+            raise AppError("--action-clip / --rotation-clip set the replay oracle's clamp; a checkpoint keeps its own")
+        from policy.data.pipeline import ACTION_CLIP, action_bounds
+        from policy.errors import PolicyError
+
+        try:
+            action_bounds(ACTION_CLIP if self.action_clip is None else self.action_clip, self.rotation_clip)
+        except PolicyError as e:
+            raise AppError(str(e)) from None
 
 
 @dataclass(frozen=True)
@@ -80,7 +96,8 @@ def _init_worker(config: EvalConfig) -> None:
     if config.oracle == "replay":
         from app.rollouts.oracles import replay_episodes
 
-        _POLICY = replay_episodes(config.dataset, action_stats=config.action_stats)[0]  # each episode's oracle
+        clips = {"action_clip": config.action_clip, "rotation_clip": config.rotation_clip}
+        _POLICY = replay_episodes(config.dataset, action_stats=config.action_stats, **clips)[0]  # each episode's oracle
     elif config.oracle is None:
         from app.rollouts.policy_worker import ThreadPolicy
         from policy.inference import InferenceConfig, load_policy

@@ -131,8 +131,14 @@ class ReplayOracle:
         raise AppError("an oracle policy has no text pathway")
 
 
-def replay_episodes(dataset: str, episodes: int | None = None, action_stats: str = "pooled") -> tuple[Any, list[dict]]:
-    """The training set of ``dataset`` and, per episode to replay, its task, robot, seed and demo progress."""
+def replay_episodes(
+    dataset: str, episodes: int | None = None, action_stats: str = "pooled", **clips: float | None
+) -> tuple[Any, list[dict]]:
+    """The training set of ``dataset`` and, per episode to replay, its task, robot, seed and demo progress.
+
+    ``clips``: ``action_clip`` / ``rotation_clip`` of the training pipeline (``PipelineConfig``), where
+    not None; the replayed chunks are then clamped as a run trained with them saw its targets.
+    """
     from pathlib import Path
 
     from policy.config import WallOSSConfig
@@ -143,7 +149,8 @@ def replay_episodes(dataset: str, episodes: int | None = None, action_stats: str
     fps = sources[0].fps
     # Only the action horizon of the model config matters here: one second of the dataset's frames.
     model = WallOSSConfig.preset("debug").with_fps(fps)
-    tset = TrainingSet(sources, model, PipelineConfig(horizon=fps, action_stats=action_stats))
+    given = {k: v for k, v in clips.items() if v is not None}
+    tset = TrainingSet(sources, model, PipelineConfig(horizon=fps, action_stats=action_stats, **given))
     rows = []
     for i, info in enumerate(sources[0].episodes):
         ann = info.annotation

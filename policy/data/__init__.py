@@ -23,7 +23,15 @@ from policy.data.normalize import (
     save_stats,
     unnormalize,
 )
-from policy.data.pipeline import STATS_FILE, PipelineConfig, TrainingSet, WallDataset, make_loader
+from policy.data.pipeline import (
+    ACTION_CLIP,
+    STATS_FILE,
+    PipelineConfig,
+    TrainingSet,
+    WallDataset,
+    action_bounds,
+    make_loader,
+)
 from policy.data.sampling import (
     Draw,
     EpisodeFrames,
@@ -37,6 +45,7 @@ from policy.data.source import EpisodeInfo, LeRobotSource
 from policy.data.stationary import StationaryResult, filter_stationary
 
 __all__ = [
+    "ACTION_CLIP",
     "ACTION_STATS_KINDS",
     "ArmFields",
     "BridgeGenerator",
@@ -58,6 +67,7 @@ __all__ = [
     "TrajectorySampler",
     "WallDataset",
     "absolute_actions",
+    "action_bounds",
     "action_chunk",
     "chunk_to_absolute",
     "compute_row_stats",

@@ -43,6 +43,7 @@ from policy.data.seeding import loader_generator, worker_init_fn
 from policy.data.source import LeRobotSource
 from policy.data.stationary import DEFAULT_THRESHOLD, filter_stationary
 from policy.errors import PolicyError
+from sim.action_space import ACTION_DIM, ARM_SLICES, ARMS
 
 ACTION_STATS = "action"
 ABSOLUTE_STATS = "action.absolute"  # what the stationary filter compares; kept for reference
@@ -58,9 +59,24 @@ STATS_FILE = "norm_stats.json"
 # pipeline's own chunks cannot replay a pot_lid demo (50 demos: 55% at 1.0, 92% at 1.25, 94% at 1.5).
 # 1.25 is not a middle way: it trains switch_pressing no better than 1.5 (60 layouts, seeds 0 / 1:
 # 75.3% / 70.5%, against 71.8% / 72.5% at 1.5 and 79.7% / 83.0% at 1.0).
+# The replay needs the position targets' tails, not the rotation ones: the arms' 6D rotation alone at
+# 1.0 (``PipelineConfig.rotation_clip``), the rest at 1.5, replays pot_lid at 95% (switch at 100%);
+# rotation at 1.5 and the rest at 1.0 at 55%, as everything at 1.0 does.
 # Quantiles per chunk row (``PipelineConfig.action_stats``) also replay at 95% (clamped at 1.0), but
 # trained policies scored 2-5 points lower with them (policy.train.config, above TrainConfig).
 ACTION_CLIP = 1.5
+
+
+def action_bounds(action_clip: float = ACTION_CLIP, rotation_clip: float | None = None) -> np.ndarray:
+    """(26,) clamp of each normalised action target: ``rotation_clip`` on both arms' 6D rotation
+    (None: ``action_clip``), ``action_clip`` everywhere else."""
+    for name, v in (("action_clip", action_clip), ("rotation_clip", rotation_clip)):
+        if v is not None and (isinstance(v, bool) or not v > 0):
+            raise PolicyError(f"{name} must be a positive bound on normalised targets, got {v!r}")
+    bounds = np.full(ACTION_DIM, action_clip, np.float32)
+    for arm in ARMS if rotation_clip is not None else ():
+        bounds[ARM_SLICES[arm][1]] = rotation_clip
+    return bounds
 
 
 def state_stats_key(source: str) -> str:
@@ -85,8 +101,11 @@ class PipelineConfig:
     seed: int = 0
     train: bool = True  # proprio dropout/noise, random instruction choice and image augmentation
     image_shift: int = 0  # train-time random translation of each camera image, pixels (policy.data.augment)
+    action_clip: float = ACTION_CLIP  # clamp of the normalised action targets (measured: above)
+    rotation_clip: float | None = None  # clamp of both arms' 6D rotation targets; None: action_clip
 
     def __post_init__(self) -> None:
+        action_bounds(self.action_clip, self.rotation_clip)  # raises on a bad bound
         if not 0.0 <= self.multimodal_ratio <= 1.0 or not 0.0 <= self.goal_probability <= 1.0:
             raise PolicyError("multimodal_ratio and goal_probability must lie in [0, 1]")
         if self.action_stats not in ACTION_STATS_KINDS:
@@ -119,6 +138,7 @@ class TrainingSet:
         self.sources = list(sources)
         self.model_config = model_config
         self.config = config
+        self.action_bounds = action_bounds(config.action_clip, config.rotation_clip)  # (26,)
         self.episodes = [EpisodeRef(i, e) for i, s in enumerate(self.sources) for e in range(len(s.episodes))]
         self.stats = dict(stats) if stats is not None else self._compute_stats()
         self._check_stats()
@@ -152,7 +172,8 @@ class TrainingSet:
 
     def normalized_chunk(self, episode: int, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         chunk, valid, mask = self.chunk(episode, frame)
-        return normalize(chunk, self.stats[ACTION_STATS], clip=ACTION_CLIP).astype(np.float32), valid, mask
+        normed = normalize(chunk, self.stats[ACTION_STATS], clip=None)
+        return np.clip(normed, -self.action_bounds, self.action_bounds).astype(np.float32), valid, mask
 
     def normalized_state(self, episode: int, frame: int) -> np.ndarray:
         src, e = self.source_of(episode)

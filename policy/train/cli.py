@@ -78,6 +78,16 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         help="normalise action targets with q01/q99 pooled over the chunk rows (default, as the released "
         "normaliser does) or per chunk row (not with a released --init)",
     )
+    p.add_argument(
+        "--action-clip",
+        type=float,
+        help="clamp of the normalised action targets, in units of their q01..q99 half-range (default 1.5)",
+    )
+    p.add_argument(
+        "--rotation-clip",
+        type=float,
+        help="clamp of both arms' 6D rotation targets alone (default: --action-clip)",
+    )
     p.add_argument("--batch-size", type=int, help="samples per step and process (default 8)")
     p.add_argument("--warmup-steps", type=int, help="linear warm-up steps (default 10%% of the steps, at most 100)")
     p.add_argument("--seed", type=int, help="seed of data order, noise and init (default 0)")

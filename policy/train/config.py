@@ -12,6 +12,7 @@ from typing import Any, ClassVar
 
 from policy.config import FlowConfig, WallOSSConfig
 from policy.data.normalize import ACTION_STATS_KINDS
+from policy.data.pipeline import ACTION_CLIP, action_bounds
 from policy.errors import PolicyError
 from policy.train.distributed import FSDP_CHOICES
 
@@ -75,6 +76,8 @@ class TrainConfig:
     max_grad_norm: float = 1.0
     ema_decay: float | None = None  # checkpoints' weight average, which inference uses; 0: off; None: the recipe's
     action_stats: str = "pooled"  # action quantiles over the chunk rows, or per chunk "rows" (measured: above)
+    action_clip: float = ACTION_CLIP  # clamp of the normalised action targets (policy.data.pipeline)
+    rotation_clip: float | None = None  # clamp of both arms' 6D rotation targets; None: action_clip
     seed: int = 0
     flow_only: bool = False  # ablation: no action-token CE
     stop_gradient: bool = False  # ablation: flow loss does not reach the VL expert
@@ -97,6 +100,7 @@ class TrainConfig:
                 object.__setattr__(self, name, getattr(recipe, name))
         if self.action_stats not in ACTION_STATS_KINDS:
             raise PolicyError(f"unknown action_stats {self.action_stats!r}; choices: {', '.join(ACTION_STATS_KINDS)}")
+        action_bounds(self.action_clip, self.rotation_clip)  # raises on a bad bound
         if self.image_shift < 0:
             raise PolicyError(f"image_shift must be >= 0 pixels, got {self.image_shift}")
         if self.execute_rows is not None and self.execute_rows < 1:

@@ -227,6 +227,8 @@ class Trainer:
             image_shift=cfg.image_shift,
             epoch_trajectories=epoch_size(sources, info.world_size),
             action_stats=cfg.action_stats,
+            action_clip=cfg.action_clip,
+            rotation_clip=cfg.rotation_clip,
         )
         if self.release_init is not None and cfg.action_stats == "rows":
             raise PolicyError(

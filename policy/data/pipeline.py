@@ -61,7 +61,8 @@ STATS_FILE = "norm_stats.json"
 # 75.3% / 70.5%, against 71.8% / 72.5% at 1.5 and 79.7% / 83.0% at 1.0).
 # The replay needs the position targets' tails, not the rotation ones: the arms' 6D rotation alone at
 # 1.0 (``PipelineConfig.rotation_clip``), the rest at 1.5, replays pot_lid at 95% (switch at 100%);
-# rotation at 1.5 and the rest at 1.0 at 55%, as everything at 1.0 does.
+# rotation at 1.5 and the rest at 1.0 at 55%, as everything at 1.0 does. But it trains switch_pressing
+# as 1.5 does, without 1.0's gain (seed 1, the same demos and steps, 60 layouts: 74.0%).
 # Quantiles per chunk row (``PipelineConfig.action_stats``) also replay at 95% (clamped at 1.0), but
 # trained policies scored 2-5 points lower with them (policy.train.config, above TrainConfig).
 ACTION_CLIP = 1.5

@@ -16,20 +16,19 @@ kept in ``ROOT/ablations.json``; a rerun skips what is there, so an interrupted 
 go ``--parallel`` at a time, one core each (training is single-threaded).
 
 At the recipe's full budget (``--steps 6607``, switch_pressing, 50 demos, clamp 1.5), held-out progress
-on 20 / 60 layouts (the final checkpoints also scored with ``wall-studio eval --episodes 60``; seed 2's
-stop-gradient and velocity runs on 20 only):
+on 20 / 60 layouts (the final checkpoints also scored with ``wall-studio eval --episodes 60``):
 
     variant         seed 0        seed 1        seed 2        mean ± sd (20 layouts)
     co-training     70.0 / 73.8   50.0 / 63.2   65.0 / 67.2   61.7 ± 10.4
     flow-only       73.5 / 76.5   67.5 / 68.2   56.5 / 63.0   65.8 ± 8.6
-    stop-gradient   58.5 / 53.5   52.5 / 53.3   54.0 / -      55.0 ± 3.1
-    velocity        80.5 / 77.0   77.0 / 73.8   80.5 / -      79.3 ± 2.0
+    stop-gradient   58.5 / 53.5   52.5 / 53.3   54.0 / 50.8   55.0 ± 3.1
+    velocity        80.5 / 77.0   77.0 / 73.8   80.5 / 78.7   79.3 ± 2.0
 
 Stopping the gradient scores lowest in the mean (55.0 against 61.7), the report's ordering: 10-20 points
-lower on 60 layouts, though level with co-training's weakest seed (seed 1) on 20. Flow-only lies within
-co-training's seed spread (10.4 points). The velocity loss scores highest on every seed (+10.5 to +27
-points on 20 layouts, +3.2 and +10.6 on 60): the opposite of the report's §4.2, here, from scratch at
-this budget.
+lower on 60 layouts on every seed, though level with co-training's weakest seed (seed 1) on 20. Flow-only
+lies within co-training's seed spread (10.4 points). The velocity loss scores highest on every seed
+(+10.5 to +27 points on 20 layouts, +3.2 to +11.5 on 60): the opposite of the report's §4.2, here, from
+scratch at this budget.
 """
 
 from __future__ import annotations

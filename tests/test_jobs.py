@@ -60,6 +60,10 @@ def test_names_cannot_escape_the_data_dir(tmp_path):
     args = spec.trainer_args(tmp_path, tmp_path / "runs" / "r")
     assert "--stop-gradient" in args and args[args.index("--tokenizer") + 1] == "fast"
     assert args[args.index("--init") + 1] == str((tmp_path / "runs" / "a").resolve())
+    # No lr given: the trainer's recipe picks it (from scratch or fine-tuning); a given one is passed on.
+    assert "--lr" not in args
+    args = dataclasses.replace(spec, lr=2e-4).trainer_args(tmp_path, tmp_path / "runs" / "r")
+    assert args[args.index("--lr") + 1] == "0.0002"
     with pytest.raises(AppError, match="leaves the data folder"):
         TrainJobSpec(datasets=("d",), init="../../etc").trainer_args(tmp_path, tmp_path / "r")
 
@@ -113,9 +117,17 @@ def test_job_lifecycle_progress_cancel_restart(data_dir, monkeypatch):
     with pytest.raises(AppError, match="tick at least one dataset"):
         panel.spec()
     panel.dataset_checks["aloha_block_sorting"].value = True
+    assert (panel.preset.value, panel.lr.value) == ("cpu", "0.001")  # the from-scratch recipe's
+    panel.init.options = ("(none)", "models/pretrained")
+    panel.init.value = "models/pretrained"  # a checkpoint: the fine-tuning lr, unless edited
+    assert panel.lr.value == "5e-05"
+    panel.lr.value = "2e-4"
+    panel.init.value = "(none)"
+    assert panel.lr.value == "2e-4"
     panel.name.value, panel.steps.value, panel.batch.value, panel.strategy.value = "long", 500, 1, "flow-only"
+    panel.preset.value = "debug"
     spec = panel.spec()
-    assert spec.strategy == "flow-only" and spec.preset == "debug"
+    assert spec.strategy == "flow-only" and spec.preset == "debug" and spec.lr == 2e-4
     long = registry.launch(dataclasses.replace(spec, mm_ratio=0.0, extra=QUICK))
     bad = registry.launch(TrainJobSpec(datasets=("missing_dataset",), name="bad", steps=2, save_every=2))
     assert {j.status for j in (short, long, bad)} == {"running"} and long.pid and is_our_process(long.pid, long.argv)

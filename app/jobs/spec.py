@@ -35,6 +35,13 @@ def _check_int(what: str, value, lo: int, hi: int) -> None:
         raise AppError(f"{what} must be between {lo:,} and {hi:,}, got {int(value):,}")
 
 
+def _check_lr(value, typical: str) -> None:
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (MIN_LR <= value <= MAX_LR):
+        raise AppError(f"learning rate must be between {MIN_LR:g} and {MAX_LR:g}, got {value!r} ({typical})")
+
+
 def _check_minutes(what: str, value, lo: float = 0.0) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
         raise AppError(f"{what} must be a number of minutes, got {value!r}")
@@ -50,7 +57,9 @@ class TrainJobSpec:
     name: str = ""  # "" -> "<preset>-<time>"
     preset: str = "debug"
     steps: int = 1000
-    lr: float = 5e-5
+    lr: float | None = (
+        None  # None: the trainer's default (Wall-OSS: its recipe's, 1e-3 from scratch, 5e-5 with an init)
+    )
     batch_size: int = 8
     save_every: int = 500
     init: str | None = None  # a checkpoint folder under the data dir (relative path) or absolute path
@@ -101,11 +110,7 @@ class TrainJobSpec:
         _check_int("steps", self.steps, 1, MAX_STEPS)
         _check_int("batch size", self.batch_size, 1, MAX_BATCH)
         _check_int("save every", self.save_every, 1, MAX_STEPS)
-        if not isinstance(self.lr, (int, float)) or not (MIN_LR <= self.lr <= MAX_LR):
-            raise AppError(
-                f"learning rate must be between {MIN_LR:g} and {MAX_LR:g}, got {self.lr!r} "
-                "(fine-tuning typically uses 1e-5 to 1e-4)"
-            )
+        _check_lr(self.lr, "fine-tuning typically uses 1e-5 to 1e-4")
         if self.save_every > self.steps:
             raise AppError(
                 f"save every ({self.save_every}) is more than steps ({self.steps}); "
@@ -124,11 +129,7 @@ class TrainJobSpec:
             raise AppError("strategy, action tokenizer and flow loss are Wall-OSS options; ACT has none of them")
         _check_int("steps", self.steps, 1, MAX_STEPS)
         _check_int("batch size", self.batch_size, 1, MAX_BATCH)
-        if not isinstance(self.lr, (int, float)) or not (MIN_LR <= self.lr <= MAX_LR):
-            raise AppError(
-                f"learning rate must be between {MIN_LR:g} and {MAX_LR:g}, got {self.lr!r} "
-                "(ACT typically uses 1e-5 to 1e-4)"
-            )
+        _check_lr(self.lr, "ACT typically uses 1e-5 to 1e-4")
         if self.minutes is not None:
             _check_minutes("time budget", self.minutes, lo=0.01)
         if self.save_every_minutes is not None:
@@ -159,6 +160,9 @@ class TrainJobSpec:
         """Steps between gradient-share points; a run shorter than the interval gets one point, at its last step."""
         return min(self.grad_share_every, self.steps) if self.grad_share_every > 0 else 0
 
+    def _lr_args(self) -> list[str]:
+        return [] if self.lr is None else ["--lr", repr(self.lr)]
+
     def trainer_args(self, data_dir: Path, run_dir: Path) -> list[str]:
         args: list[str] = []
         for d in self.datasets:
@@ -171,12 +175,11 @@ class TrainJobSpec:
                 "act",
                 "--steps",
                 str(self.steps),
-                "--lr",
-                repr(self.lr),
                 "--batch-size",
                 str(self.batch_size),
                 "--seed",
                 str(self.seed),
+                *self._lr_args(),
             ]
             if self.minutes is not None:
                 args += ["--minutes", repr(float(self.minutes))]
@@ -190,8 +193,7 @@ class TrainJobSpec:
             self.preset,
             "--steps",
             str(self.steps),
-            "--lr",
-            repr(self.lr),
+            *self._lr_args(),
             "--batch-size",
             str(self.batch_size),
             "--save-every",

@@ -35,9 +35,22 @@ MAX_POINTS = 2000  # curves are thinned to this many points per series
 LOSS_KEYS = ("loss", "flow", "act_ce", "mm_ce")
 ACT_LOSS_KEYS = ("loss", "l1_loss", "kld_loss")  # policy.train.baseline's metrics: ACT's own loss terms
 SHARE_KEYS = ("grad_share_flow", "grad_share_act_ce", "grad_share_mm_ce")
-# Dropdown label -> TrainJobSpec.policy, and each trainer's own defaults (filled in when the choice changes).
+# Dropdown label -> TrainJobSpec.policy, and ACT's own defaults (filled in when the choice changes).
 POLICY_LABELS = {"Wall-OSS": "wall-oss", "ACT (LeRobot)": "act"}
-POLICY_DEFAULTS = {"wall-oss": {"lr": "5e-5", "batch": 8}, "act": {"lr": "1e-4", "batch": 16}}
+ACT_DEFAULTS = {"lr": "1e-4", "batch": 16}
+
+
+def wall_defaults(init: bool) -> dict:
+    """The Wall-OSS fields its recipe sets: fine-tuning with an Init checkpoint, from scratch without.
+
+    A run from scratch at the fine-tuning lr (5e-5) learns next to nothing in a studio-sized budget,
+    so the box follows the Init choice (``policy.train.config.RECIPES``) unless the user edited it.
+    """
+    from policy.train.config import RECIPES
+
+    recipe = RECIPES["fine-tune" if init else "from-scratch"]
+    return {"lr": f"{recipe.lr:g}", "batch": 8}
+
 
 _registries: dict[Path, JobRegistry] = {}
 _registries_lock = threading.Lock()
@@ -258,7 +271,12 @@ class TrainPanel:
                 hint="Wall-OSS, or LeRobot's ACT trained from scratch as a baseline",
             )
             self.name = gui.add_text("Name", "", hint="empty: <preset or act>-<date>")
-            self.preset = gui.add_dropdown("Preset", WallOSSConfig.presets(), initial_value="debug")
+            self.preset = gui.add_dropdown(
+                "Preset",
+                WallOSSConfig.presets(),
+                initial_value="cpu",
+                hint="cpu / cpu84: learn from scratch on a CPU; wall-oss-0.5: the released model (GPU); debug: tests",
+            )
             self.init = gui.add_dropdown("Init checkpoint", (NONE,), initial_value=NONE)
             self.init_stats = gui.add_dropdown(
                 "Init stats",
@@ -267,7 +285,12 @@ class TrainPanel:
                 hint="a released Wall-OSS-0.5 init: start from its q01/q99 normalisation, or this data's",
             )
             self.steps = gui.add_number("Steps", 1000, min=1, max=MAX_STEPS, step=1, hint=f"1 to {MAX_STEPS:,}")
-            self.lr = gui.add_text("Learning rate", "5e-5", hint=f"{MIN_LR:g} to {MAX_LR:g}; fine-tuning: 1e-5 to 1e-4")
+            self.lr = gui.add_text(
+                "Learning rate",
+                wall_defaults(init=False)["lr"],
+                hint=f"{MIN_LR:g} to {MAX_LR:g}; follows Policy and Init (from scratch 1e-3, fine-tuning 5e-5) "
+                "unless edited",
+            )
             self.batch = gui.add_number("Batch size", 8, min=1, max=MAX_BATCH, step=1, hint=f"1 to {MAX_BATCH}")
             self.save_every = gui.add_number(
                 "Save every",
@@ -356,7 +379,9 @@ class TrainPanel:
         self.launch_btn.on_click(ctx.guard(lambda _: self.launch()))
         self.cancel_btn.on_click(ctx.guard(lambda _: self.cancel()))
         self.job.on_update(ctx.user_guard(lambda _: self.refresh(force=True)))
+        self._shown_defaults = wall_defaults(init=False)  # the lr / batch last filled in
         self.policy.on_update(ctx.guard(lambda _: self.policy_changed()))
+        self.init.on_update(ctx.guard(lambda _: self._fill_defaults()))
         self.eval_on.on_update(ctx.guard(lambda _: self._show_eval_fields()))
         self.eval_task.on_update(ctx.user_guard(lambda _: setattr(self, "_eval_task_chosen", True)))
         self.policy_changed()
@@ -374,12 +399,20 @@ class TrainPanel:
             handle.visible = not act
         for handle in self._act_only:
             handle.visible = act
-        new, old = POLICY_DEFAULTS[self.policy_name], POLICY_DEFAULTS["wall-oss" if act else "act"]
+        self._fill_defaults()
+        self._show_eval_fields()
+
+    def _fill_defaults(self) -> None:
+        """The lr / batch of the chosen trainer (and, for Wall-OSS, of its recipe), where not edited."""
+        if self.policy_name == "act":
+            new = ACT_DEFAULTS
+        else:
+            new = wall_defaults(init=self.init.value != NONE)
+        old, self._shown_defaults = self._shown_defaults, new
         if self.lr.value.strip() == old["lr"]:
             self.lr.value = new["lr"]
         if _whole(self.batch.value) == old["batch"]:
             self.batch.value = new["batch"]
-        self._show_eval_fields()
 
     def _show_eval_fields(self) -> None:
         for handle in self._eval_fields:

@@ -75,8 +75,9 @@ def action_bounds(action_clip: float = ACTION_CLIP, rotation_clip: float | None 
         if v is not None and (isinstance(v, bool) or not v > 0):
             raise PolicyError(f"{name} must be a positive bound on normalised targets, got {v!r}")
     bounds = np.full(ACTION_DIM, action_clip, np.float32)
-    for arm in ARMS if rotation_clip is not None else ():
-        bounds[ARM_SLICES[arm][1]] = rotation_clip
+    if rotation_clip is not None:
+        for arm in ARMS:
+            bounds[ARM_SLICES[arm][1]] = rotation_clip
     return bounds
 
 

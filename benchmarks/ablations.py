@@ -28,7 +28,8 @@ Stopping the gradient scores lowest in the mean (55.0 against 61.7), the report'
 lower on 60 layouts on every seed, though level with co-training's weakest seed (seed 1) on 20. Flow-only
 lies within co-training's seed spread (10.4 points). The velocity loss scores highest on every seed
 (+10.5 to +27 points on 20 layouts, +3.2 to +11.5 on 60): the opposite of the report's §4.2, here, from
-scratch at this budget.
+scratch at this budget. So the from-scratch recipe now trains with it (``policy.train.config.RECIPES``);
+every variant here still names its loss, so ``co-training`` remains the report's action-space loss.
 """
 
 from __future__ import annotations

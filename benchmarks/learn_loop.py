@@ -6,10 +6,13 @@
         --preset cpu84 --steps 6400 --minutes 44 --eval-every 11                            # pick-and-place
     .venv/bin/python benchmarks/learn_loop.py --smoke                                       # seconds: CI's version
 
-Seed 0, 20 held-out layouts, a fast day of this machine: switch_pressing at 6,607 steps 72.5% in 30
-min with its demos; pot_lid_covering at 6,400 steps 61.5% in 35 min (3,600 steps took 61 min on a slower day).
-switch_pressing with ``--seed 1 --steps 6607``: 60.0% (72.5% on 60 held-out layouts), 36.9 min beside a
-second run.
+20 held-out layouts, with the recipe's flow loss on the velocity (the default): switch_pressing as in the
+first line with ``--seed 3``, beside a second training run, 3,905 calibrated steps, 81.5% in 44.7 min with
+its demos; pot_lid_covering as in the third (6,400 steps, seed 0), 63.0% after 70.8 training minutes
+beside a second run. With ``--loss action`` (the report's, the earlier default), on a fast day:
+switch_pressing at 6,607 steps 72.5% in 30 min with its demos (seed 0), 60.0% with ``--seed 1`` (72.5% on
+60 held-out layouts); pot_lid_covering at 6,400 steps 61.5% in 35 min (3,600 steps took 61 min on a
+slower day).
 LeRobot's ACT on the same pot_lid demos (``--policy act --minutes 32.5 --eval-every 8``, 112 px, the
 same one training thread): 557 steps in 32.6 min, 4.0% (12.0% at step 550); its L1 loss fell 0.65 -> 0.08.
 
@@ -323,6 +326,8 @@ def draw_curves(results: dict[str, dict], path: Path, title: str) -> Path:
 
 
 def main() -> None:
+    from policy.train.config import RECIPES
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--task", default="switch_pressing")
     ap.add_argument("--robot", default="aloha")
@@ -342,7 +347,10 @@ def main() -> None:
         "--ema-decay", type=float, default=None, help="the weight average rollouts use (default: the recipe's; 0 off)"
     )
     ap.add_argument("--strategy", choices=("co-training", "flow-only", "stop-gradient"), default="co-training")
-    ap.add_argument("--loss", choices=("action", "velocity"), default="action")
+    scratch_loss = RECIPES["from-scratch"].loss
+    ap.add_argument(
+        "--loss", choices=("action", "velocity"), default=scratch_loss, help=f"default: the recipe's ({scratch_loss})"
+    )
     ap.add_argument(
         "--action-stats",
         choices=("rows", "pooled"),

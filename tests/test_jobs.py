@@ -60,8 +60,9 @@ def test_names_cannot_escape_the_data_dir(tmp_path):
     args = spec.trainer_args(tmp_path, tmp_path / "runs" / "r")
     assert "--stop-gradient" in args and args[args.index("--tokenizer") + 1] == "fast"
     assert args[args.index("--init") + 1] == str((tmp_path / "runs" / "a").resolve())
-    # No lr given: the trainer's recipe picks it (from scratch or fine-tuning); a given one is passed on.
-    assert "--lr" not in args
+    # No lr or loss given: the trainer's recipe picks them (from scratch or fine-tuning); given ones are passed on.
+    assert "--lr" not in args and args[args.index("--loss") + 1] == "velocity"
+    assert "--loss" not in TrainJobSpec(datasets=("d",)).trainer_args(tmp_path, tmp_path / "runs" / "r")
     args = dataclasses.replace(spec, lr=2e-4).trainer_args(tmp_path, tmp_path / "runs" / "r")
     assert args[args.index("--lr") + 1] == "0.0002"
     with pytest.raises(AppError, match="leaves the data folder"):
@@ -117,13 +118,13 @@ def test_job_lifecycle_progress_cancel_restart(data_dir, monkeypatch):
     with pytest.raises(AppError, match="tick at least one dataset"):
         panel.spec()
     panel.dataset_checks["aloha_block_sorting"].value = True
-    assert (panel.preset.value, panel.lr.value) == ("cpu", "0.001")  # the from-scratch recipe's
+    assert (panel.preset.value, panel.lr.value, panel.loss.value) == ("cpu", "0.001", "velocity")  # from scratch
     panel.init.options = ("(none)", "models/pretrained")
-    panel.init.value = "models/pretrained"  # a checkpoint: the fine-tuning lr, unless edited
-    assert panel.lr.value == "5e-05"
+    panel.init.value = "models/pretrained"  # a checkpoint: the fine-tuning recipe, unless edited
+    assert (panel.lr.value, panel.loss.value) == ("5e-05", "action")
     panel.lr.value = "2e-4"
     panel.init.value = "(none)"
-    assert panel.lr.value == "2e-4"
+    assert (panel.lr.value, panel.loss.value) == ("2e-4", "velocity")
     panel.name.value, panel.steps.value, panel.batch.value, panel.strategy.value = "long", 500, 1, "flow-only"
     panel.preset.value = "debug"
     spec = panel.spec()

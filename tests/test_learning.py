@@ -41,10 +41,18 @@ def test_recipe_follows_init_and_explicit_values_win():
     mine = TrainConfig(datasets=("d",), out="o", lr=2e-4, freeze_embeddings=False, image_shift=0)
     assert (mine.lr, mine.freeze_embeddings, mine.image_shift) == (2e-4, False, 0)
     assert (scratch.ema_decay, tune.ema_decay) == (RECIPES["from-scratch"].ema_decay, 0.0) and scratch.ema_decay > 0
+    # From scratch the flow loss is on the velocity (measured: RECIPES); fine-tuning keeps the report's.
+    assert (scratch.loss, tune.loss, TrainConfig(datasets=("d",), out="o", loss="action").loss) == (
+        "velocity",
+        "action",
+        "action",
+    )
     # A saved config holds the resolved values, so a resume re-creates the same run.
     assert TrainConfig.from_dict(scratch.to_dict()) == scratch
     saved_before_averaging = {k: v for k, v in scratch.to_dict().items() if k != "ema_decay"}
     assert TrainConfig.from_dict(saved_before_averaging).ema_decay == 0.0  # those runs kept no average
+    saved_before_loss_recipe = {k: v for k, v in scratch.to_dict().items() if k != "loss"}
+    assert TrainConfig.from_dict(saved_before_loss_recipe).loss == "action"  # the only default then
     rows = TrainConfig(datasets=("d",), out="o", action_stats="rows")
     saved_before_rows = {k: v for k, v in rows.to_dict().items() if k != "action_stats"}
     assert TrainConfig.from_dict(saved_before_rows).action_stats == "pooled"  # those runs pooled the rows

@@ -66,7 +66,9 @@ class TrainJobSpec:
     init_stats: str = "release"  # a released Wall-OSS-0.5 init: its q01/q99 ("release") or the data's ("dataset")
     strategy: str = "co-training"  # co-training | flow-only | stop-gradient
     tokenizer: str = "rvq"  # rvq | fast
-    loss: str = "action"  # action | velocity
+    loss: str | None = (
+        None  # action | velocity; None: the trainer's recipe (velocity from scratch, action with an init)
+    )
     mm_ratio: float = 0.1
     grad_share_every: int = 50
     seed: int = 0
@@ -105,7 +107,7 @@ class TrainJobSpec:
             raise AppError(f"unknown strategy {self.strategy!r}; choices: {', '.join(self.STRATEGIES)}")
         if self.init_stats not in ("release", "dataset"):
             raise AppError(f"init stats must be release or dataset, got {self.init_stats!r}")
-        if self.tokenizer not in ("rvq", "fast") or self.loss not in ("action", "velocity"):
+        if self.tokenizer not in ("rvq", "fast") or self.loss not in (None, "action", "velocity"):
             raise AppError("tokenizer must be rvq or fast, loss action or velocity")
         _check_int("steps", self.steps, 1, MAX_STEPS)
         _check_int("batch size", self.batch_size, 1, MAX_BATCH)
@@ -125,7 +127,7 @@ class TrainJobSpec:
                 "ACT trains from scratch (no pretrained backbone can be downloaded); "
                 "set Init checkpoint to (none) or choose Wall-OSS"
             )
-        if self.strategy != "co-training" or self.tokenizer != "rvq" or self.loss != "action":
+        if self.strategy != "co-training" or self.tokenizer != "rvq" or self.loss is not None:
             raise AppError("strategy, action tokenizer and flow loss are Wall-OSS options; ACT has none of them")
         _check_int("steps", self.steps, 1, MAX_STEPS)
         _check_int("batch size", self.batch_size, 1, MAX_BATCH)
@@ -162,6 +164,9 @@ class TrainJobSpec:
 
     def _lr_args(self) -> list[str]:
         return [] if self.lr is None else ["--lr", repr(self.lr)]
+
+    def _loss_args(self) -> list[str]:
+        return [] if self.loss is None else ["--loss", self.loss]
 
     def trainer_args(self, data_dir: Path, run_dir: Path) -> list[str]:
         args: list[str] = []
@@ -200,8 +205,7 @@ class TrainJobSpec:
             str(self.save_every),
             "--tokenizer",
             self.tokenizer,
-            "--loss",
-            self.loss,
+            *self._loss_args(),
             "--mm-ratio",
             repr(self.mm_ratio),
             "--grad-share-every",

@@ -44,12 +44,13 @@ def wall_defaults(init: bool) -> dict:
     """The Wall-OSS fields its recipe sets: fine-tuning with an Init checkpoint, from scratch without.
 
     A run from scratch at the fine-tuning lr (5e-5) learns next to nothing in a studio-sized budget,
-    so the box follows the Init choice (``policy.train.config.RECIPES``) unless the user edited it.
+    so the lr and flow-loss fields follow the Init choice (``policy.train.config.RECIPES``) unless the
+    user changed them.
     """
     from policy.train.config import RECIPES
 
     recipe = RECIPES["fine-tune" if init else "from-scratch"]
-    return {"lr": f"{recipe.lr:g}", "batch": 8}
+    return {"lr": f"{recipe.lr:g}", "batch": 8, "loss": recipe.loss}
 
 
 _registries: dict[Path, JobRegistry] = {}
@@ -321,8 +322,9 @@ class TrainPanel:
             self.loss = gui.add_dropdown(
                 "Flow loss",
                 ("action", "velocity"),
-                initial_value="action",
-                hint="action: Action-Space Supervision; velocity: plain flow matching",
+                initial_value=wall_defaults(init=False)["loss"],
+                hint="action: Action-Space Supervision (the report's, for fine-tuning); velocity: plain flow "
+                "matching (from scratch: higher held-out progress here); follows Init unless changed",
             )
             self.eval_on = gui.add_checkbox(
                 "Evaluate during training",
@@ -380,6 +382,7 @@ class TrainPanel:
         self.cancel_btn.on_click(ctx.guard(lambda _: self.cancel()))
         self.job.on_update(ctx.user_guard(lambda _: self.refresh(force=True)))
         self._shown_defaults = wall_defaults(init=False)  # the lr / batch last filled in
+        self._shown_loss = self._shown_defaults["loss"]  # the flow loss last filled in (Wall-OSS only)
         self.policy.on_update(ctx.guard(lambda _: self.policy_changed()))
         self.init.on_update(ctx.guard(lambda _: self._fill_defaults()))
         self.eval_on.on_update(ctx.guard(lambda _: self._show_eval_fields()))
@@ -403,7 +406,7 @@ class TrainPanel:
         self._show_eval_fields()
 
     def _fill_defaults(self) -> None:
-        """The lr / batch of the chosen trainer (and, for Wall-OSS, of its recipe), where not edited."""
+        """The lr / batch of the chosen trainer (for Wall-OSS, its recipe's, with the flow loss), where not edited."""
         if self.policy_name == "act":
             new = ACT_DEFAULTS
         else:
@@ -413,6 +416,10 @@ class TrainPanel:
             self.lr.value = new["lr"]
         if _whole(self.batch.value) == old["batch"]:
             self.batch.value = new["batch"]
+        if "loss" in new:
+            if self.loss.value == self._shown_loss:
+                self.loss.value = new["loss"]
+            self._shown_loss = new["loss"]
 
     def _show_eval_fields(self) -> None:
         for handle in self._eval_fields:

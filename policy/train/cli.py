@@ -103,7 +103,12 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )
     p.add_argument("--tokenizer", help="rvq | fast (fitted on the data) or a saved tokenizer folder (default rvq)")
     p.add_argument("--tokenizer-steps", type=int, help="RVQ tokenizer training steps (default 500)")
-    p.add_argument("--loss", choices=("action", "velocity"), help="flow loss space (default action)")
+    p.add_argument(
+        "--loss",
+        choices=("action", "velocity"),
+        help="flow loss space: on the recovered action (the report's) or on the velocity "
+        "(default: velocity from scratch, action when fine-tuning)",
+    )
     p.add_argument("--mm-ratio", type=float, help="multimodal share of the draws (default 0.1: 9:1)")
     p.add_argument("--log-every", type=int, help="metrics line every K steps (default 1)")
     p.add_argument("--grad-share-every", type=int, help="gradient-share analysis every K steps (default 50; 0 off)")
@@ -116,10 +121,11 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.epilog = (
         "Recipes: without --init, training starts from scratch (lr 1e-3, the token embedding and tied LM "
-        "head frozen, 4 px random image shifts, rollouts re-plan every 20 chunk rows and act with a 0.998 "
-        "moving average of the weights); with --init it fine-tunes (the report's lr 5e-5, nothing frozen, "
-        "no shifts, one-second chunks executed whole, no average). --lr, --[no-]freeze-embeddings, "
-        "--image-shift, --execute-rows and --ema-decay override the recipe."
+        "head frozen, 4 px random image shifts, the flow loss on the velocity, rollouts re-plan every 20 "
+        "chunk rows and act with a 0.998 moving average of the weights); with --init it fine-tunes (the "
+        "report's lr 5e-5 and action-space loss, nothing frozen, no shifts, one-second chunks executed "
+        "whole, no average). --lr, --[no-]freeze-embeddings, --image-shift, --loss, --execute-rows and "
+        "--ema-decay override the recipe."
     )
     return p
 

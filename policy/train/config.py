@@ -29,6 +29,7 @@ class Recipe:
     image_shift: int  # train-time random image translation, pixels
     execute_rows: int | None  # chunk rows a rollout executes before it re-plans; None: one second
     ema_decay: float  # checkpoints' moving average of the weights, which rollouts use; 0: none
+    loss: str  # flow loss space: "action" (the report's Action-Space Supervision) or "velocity"
 
 
 # Fine-tuning a pretrained Wall-OSS / Qwen2.5-VL: the report's learning rate, nothing frozen.
@@ -43,9 +44,21 @@ class Recipe:
 # 24.0 / 55.0 / 66.5% at steps 1250 / 1875 / 2500 (training seed 1), and 28.5 / 69.0 / 69.5% against
 # 17.5 / 40.0 / 72.5% (seed 2): far ahead before the cosine ends, a wash at its end. Fine-tuning keeps
 # none: a 4B model's fp32 copy is 17 GB.
+# From scratch the flow loss is on the velocity (§4.2's alternative). benchmarks/ablations.py, switch_pressing,
+# 50 demos, 6,607 steps, 3 training seeds, 20 held-out layouts: 79.3 +- 2.0% against the action-space loss's
+# 61.7 +- 10.4%, higher on every seed; pot_lid_covering (cpu84, 6,400 steps, seed 0): 63.0% against 61.5%.
+# The action-space loss is the velocity loss weighted by (1 - tau)^2 (eq. 9), and tau is drawn mostly near 0,
+# so it all but ignores the low-noise end of the path, whose velocity the sampler's last Euler steps follow:
+# on held-out switch demos those checkpoints' first chunk rows miss by a median 6.6 mm / 2.0 deg, the
+# velocity loss's by 2.6-3.1 mm / 0.7-0.9 deg (`wall-studio offline-error`, seeds 0 and 1). Fine-tuning
+# keeps the report's action-space loss, the released model's recipe.
 RECIPES = {
-    "fine-tune": Recipe(lr=5e-5, freeze_embeddings=False, image_shift=0, execute_rows=None, ema_decay=0.0),
-    "from-scratch": Recipe(lr=1e-3, freeze_embeddings=True, image_shift=4, execute_rows=20, ema_decay=0.998),
+    "fine-tune": Recipe(
+        lr=5e-5, freeze_embeddings=False, image_shift=0, execute_rows=None, ema_decay=0.0, loss="action"
+    ),
+    "from-scratch": Recipe(
+        lr=1e-3, freeze_embeddings=True, image_shift=4, execute_rows=20, ema_decay=0.998, loss="velocity"
+    ),
 }
 
 
@@ -83,7 +96,7 @@ class TrainConfig:
     stop_gradient: bool = False  # ablation: flow loss does not reach the VL expert
     tokenizer: str = "rvq"  # "rvq" | "fast" (fitted on the data) or a saved tokenizer folder
     tokenizer_steps: int = 500  # RVQ training steps when fitting one
-    loss: str = "action"  # "action" (Action-Space Supervision) | "velocity"
+    loss: str | None = None  # "action" (Action-Space Supervision) | "velocity"; None: the recipe's
     mm_ratio: float = 0.1  # multimodal share of the draws (the report's 9:1)
     log_every: int = 1
     grad_share_every: int = 50  # 0: off
@@ -95,7 +108,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         # Unset recipe fields take the recipe's value, so a saved config holds what actually ran.
         recipe = RECIPES[self.recipe]
-        for name in ("lr", "freeze_embeddings", "image_shift", "execute_rows", "ema_decay"):
+        for name in ("lr", "freeze_embeddings", "image_shift", "execute_rows", "ema_decay", "loss"):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, getattr(recipe, name))
         if self.action_stats not in ACTION_STATS_KINDS:
@@ -160,7 +173,8 @@ class TrainConfig:
         unknown = sorted(set(data) - names)
         if unknown:
             raise PolicyError(f"unknown train-config keys {unknown}; keys: {', '.join(sorted(names))}")
-        data = {"ema_decay": 0.0, **data}  # saved before averaging existed: those runs kept none
+        # Saved before averaging existed, or before the loss followed the recipe: no average, the action loss.
+        data = {"ema_decay": 0.0, "loss": "action", **data}
         return cls(**{**data, "datasets": tuple(data["datasets"])})
 
     def resumed_with(self, given: dict[str, Any]) -> TrainConfig:

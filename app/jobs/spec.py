@@ -57,18 +57,14 @@ class TrainJobSpec:
     name: str = ""  # "" -> "<preset>-<time>"
     preset: str = "debug"
     steps: int = 1000
-    lr: float | None = (
-        None  # None: the trainer's default (Wall-OSS: its recipe's, 1e-3 from scratch, 5e-5 with an init)
-    )
+    lr: float | None = None  # None: the trainer's (Wall-OSS: its recipe's, 1e-3 from scratch, 5e-5 with an init)
     batch_size: int = 8
     save_every: int = 500
     init: str | None = None  # a checkpoint folder under the data dir (relative path) or absolute path
     init_stats: str = "release"  # a released Wall-OSS-0.5 init: its q01/q99 ("release") or the data's ("dataset")
     strategy: str = "co-training"  # co-training | flow-only | stop-gradient
     tokenizer: str = "rvq"  # rvq | fast
-    loss: str | None = (
-        None  # action | velocity; None: the trainer's recipe (velocity from scratch, action with an init)
-    )
+    loss: str | None = None  # action | velocity; None: the recipe's (velocity from scratch, action with an init)
     mm_ratio: float = 0.1
     grad_share_every: int = 50
     seed: int = 0

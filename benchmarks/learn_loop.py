@@ -8,11 +8,11 @@
 
 20 held-out layouts, with the recipe's flow loss on the velocity (the default): switch_pressing as in the
 first line with ``--seed 3``, beside a second training run, 3,905 calibrated steps, 81.5% in 44.7 min with
-its demos; pot_lid_covering as in the third (6,400 steps, seed 0), 63.0% after 70.8 training minutes
-beside a second run. With ``--loss action`` (the report's, the earlier default), on a fast day:
-switch_pressing at 6,607 steps 72.5% in 30 min with its demos (seed 0), 60.0% with ``--seed 1`` (72.5% on
-60 held-out layouts); pot_lid_covering at 6,400 steps 61.5% in 35 min (3,600 steps took 61 min on a
-slower day).
+its demos; pot_lid_covering as in the third (6,400 steps), 63.0% with seed 0 after 70.8 training minutes
+beside a second run, 52.5% with ``--seed 1``. With ``--loss action`` (the report's, the earlier default),
+on a fast day: switch_pressing at 6,607 steps 72.5% in 30 min with its demos (seed 0), 60.0% with
+``--seed 1`` (72.5% on 60 held-out layouts); pot_lid_covering at 6,400 steps 61.5% in 35 min (3,600
+steps took 61 min on a slower day).
 LeRobot's ACT on the same pot_lid demos (``--policy act --minutes 32.5 --eval-every 8``, 112 px, the
 same one training thread): 557 steps in 32.6 min, 4.0% (12.0% at step 550); its L1 loss fell 0.65 -> 0.08.
 

@@ -46,12 +46,14 @@ class Recipe:
 # none: a 4B model's fp32 copy is 17 GB.
 # From scratch the flow loss is on the velocity (§4.2's alternative). benchmarks/ablations.py, switch_pressing,
 # 50 demos, 6,607 steps, 3 training seeds, 20 held-out layouts: 79.3 +- 2.0% against the action-space loss's
-# 61.7 +- 10.4%, higher on every seed; pot_lid_covering (cpu84, 6,400 steps, seed 0): 63.0% against 61.5%.
-# The action-space loss is the velocity loss weighted by (1 - tau)^2 (eq. 9), and tau is drawn mostly near 0,
-# so it all but ignores the low-noise end of the path, whose velocity the sampler's last Euler steps follow:
-# on held-out switch demos those checkpoints' first chunk rows miss by a median 6.6 mm / 2.0 deg, the
-# velocity loss's by 2.6-3.1 mm / 0.7-0.9 deg (`wall-studio offline-error`, seeds 0 and 1). Fine-tuning
-# keeps the report's action-space loss, the released model's recipe.
+# 61.7 +- 10.4%, higher on every seed; pot_lid_covering (cpu84, 6,400 steps, seed 0): 63.0% against 61.5%
+# (58.2 / 52.2% on 60 layouts); seed 1, velocity: 52.5% (51.2% on 60).
+# The action-space loss is the velocity loss weighted by (1 - tau)^2 (eq. 9; 0.01 at tau = 0.9), so it all
+# but ignores the low-noise end of the path, whose velocity the sampler's last Euler steps follow as much
+# as the first: on held-out demos the action loss's first chunk rows miss by a median 6.6 mm / 2.0 deg
+# (switch, seeds 0 and 1) and 6.5 mm / 0.7 deg (pot_lid), the velocity loss's by 2.6-3.1 mm / 0.7-0.9 deg
+# and 3.6 mm / 0.4 deg (`wall-studio offline-error`). Fine-tuning keeps the report's action-space loss,
+# the released model's recipe.
 RECIPES = {
     "fine-tune": Recipe(
         lr=5e-5, freeze_embeddings=False, image_shift=0, execute_rows=None, ema_decay=0.0, loss="action"

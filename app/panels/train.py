@@ -47,10 +47,10 @@ def wall_defaults(init: bool) -> dict:
     so the lr and flow-loss fields follow the Init choice (``policy.train.config.RECIPES``) unless the
     user changed them.
     """
-    from policy.train.config import RECIPES
+    from policy.train.config import RECIPES, TrainConfig
 
     recipe = RECIPES["fine-tune" if init else "from-scratch"]
-    return {"lr": f"{recipe.lr:g}", "batch": 8, "loss": recipe.loss}
+    return {"lr": f"{recipe.lr:g}", "batch": TrainConfig.batch_size, "loss": recipe.loss}
 
 
 _registries: dict[Path, JobRegistry] = {}
@@ -261,6 +261,7 @@ class TrainPanel:
         self._last_refresh = 0.0
         self._shown_steps = -1
         gui = ctx.client.gui
+        scratch = wall_defaults(init=False)  # Init starts at "(none)"
         with gui.add_folder("New job"):
             self.dataset_box = gui.add_folder("Datasets")
             self.dataset_checks: dict[str, viser.GuiCheckboxHandle] = {}
@@ -288,11 +289,13 @@ class TrainPanel:
             self.steps = gui.add_number("Steps", 1000, min=1, max=MAX_STEPS, step=1, hint=f"1 to {MAX_STEPS:,}")
             self.lr = gui.add_text(
                 "Learning rate",
-                wall_defaults(init=False)["lr"],
+                scratch["lr"],
                 hint=f"{MIN_LR:g} to {MAX_LR:g}; follows Policy and Init (from scratch 1e-3, fine-tuning 5e-5) "
                 "unless edited",
             )
-            self.batch = gui.add_number("Batch size", 8, min=1, max=MAX_BATCH, step=1, hint=f"1 to {MAX_BATCH}")
+            self.batch = gui.add_number(
+                "Batch size", scratch["batch"], min=1, max=MAX_BATCH, step=1, hint=f"1 to {MAX_BATCH}"
+            )
             self.save_every = gui.add_number(
                 "Save every",
                 500,
@@ -322,7 +325,7 @@ class TrainPanel:
             self.loss = gui.add_dropdown(
                 "Flow loss",
                 ("action", "velocity"),
-                initial_value=wall_defaults(init=False)["loss"],
+                initial_value=scratch["loss"],
                 hint="action: Action-Space Supervision (the report's, for fine-tuning); velocity: plain flow "
                 "matching (from scratch: higher held-out progress here); follows Init unless changed",
             )
@@ -381,8 +384,8 @@ class TrainPanel:
         self.launch_btn.on_click(ctx.guard(lambda _: self.launch()))
         self.cancel_btn.on_click(ctx.guard(lambda _: self.cancel()))
         self.job.on_update(ctx.user_guard(lambda _: self.refresh(force=True)))
-        self._shown_defaults = wall_defaults(init=False)  # the lr / batch last filled in
-        self._shown_loss = self._shown_defaults["loss"]  # the flow loss last filled in (Wall-OSS only)
+        self._shown_defaults = scratch  # the lr / batch last filled in
+        self._shown_loss = scratch["loss"]  # the flow loss last filled in (Wall-OSS only)
         self.policy.on_update(ctx.guard(lambda _: self.policy_changed()))
         self.init.on_update(ctx.guard(lambda _: self._fill_defaults()))
         self.eval_on.on_update(ctx.guard(lambda _: self._show_eval_fields()))

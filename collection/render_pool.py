@@ -1,7 +1,8 @@
 """Render recorded frames from their physics states in worker processes, one EGL context each.
 
 Rendering the three cameras is most of what saving an episode costs (~29 ms of ~42 ms a frame at
-224² on a CPU), and MuJoCo's software renderer keeps one core busy per context. So saves render in
+224² on a CPU), and MuJoCo's software renderer keeps one core busy per context (each worker has
+llvmpipe draw on its own thread: ``sim.env_defaults.WORKER_DEFAULTS``). So saves render in
 a pool of processes: each worker keeps the scene of the (robot, task, seed) it was last asked for,
 loads a physics state into it and draws the cameras. Frames go out in chunks to all workers at once
 and come back in order, so one save uses every core the pool has.

@@ -28,7 +28,11 @@ DEFAULTS = {
     "OPENBLAS_NUM_THREADS": "1",
 }
 # Render workers (one process per core) run single-threaded: more threads each would only fight each other.
-WORKER_DEFAULTS = {"OMP_NUM_THREADS": "1"}
+# LP_NUM_THREADS=0 has Mesa's software rasteriser (llvmpipe) draw on the calling thread instead of handing
+# each draw to a thread per core. On this 2-core machine that is ~20% less CPU a frame (one process stepping
+# the sim and drawing the three 224² cameras: 37.5 -> 30.2 ms) and the same pixels; two such processes at
+# once drew 72.7 frames/s against 56.0 (`benchmarks/record_speed.py` prints the bare render both ways).
+WORKER_DEFAULTS = {"OMP_NUM_THREADS": "1", "LP_NUM_THREADS": "0"}
 
 
 def configure_environment(*, render_worker: bool = False) -> None:

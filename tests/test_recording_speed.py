@@ -6,6 +6,7 @@ the right indices."""
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -126,7 +127,11 @@ def test_a_render_stream_started_and_abandoned_leaves_the_pool_usable():
         abandoned = pool.render_many(scene, np.stack(states)).start()
         abandoned.close()
         frames = list(pool.render_many(scene, np.stack(states)))
+        worker_lp = pool._pool().submit(os.getenv, "LP_NUM_THREADS").result()
     assert len(frames) == 20
+    # The worker's llvmpipe draws on its own thread (sim.env_defaults.WORKER_DEFAULTS), this process's
+    # on llvmpipe's threads unless the environment says otherwise: the same pixels either way.
+    assert worker_lp == os.environ.get("LP_NUM_THREADS", "0")
     np.testing.assert_array_equal(frames[-1]["head"], want)
 
 

@@ -5,13 +5,12 @@ three camera images), the action the expert chose from it, and the joint targets
 A rubric step that scored while stepping from tick ``k`` is logged on frame ``k + 1`` (or on the last
 frame) in the MCAP file.
 
-Rendering is most of the cost (~16 ms of CPU of a frame's ~24 ms at 224², beside ~6 ms for the
-video encoders, their statistics and the MCAP file; physics, IK and the expert take ~1.5 ms:
-``benchmarks/record_speed.py``), and it is a function of the physics state. So the rollout records
-physics only and the save draws the cameras from each frame's physics state in a pool of render
-processes (``workers``, default: every core; ``collection.render_pool``), while the next episodes
-roll out. Episodes go into
-one dataset, in seed order, through the recorder's single save queue.
+Rendering is most of the cost (about three quarters of a frame's CPU at 224²; the rest is the
+rollout, the video encoders and their statistics, and the MCAP file: ``benchmarks/record_speed.py``),
+and it is a function of the physics state. So the rollout records physics only and the save draws
+the cameras from each frame's physics state in a pool of render processes (``workers``, default:
+every core; ``collection.render_pool``), while the next episodes roll out. Episodes go into one
+dataset, in seed order, through the recorder's single save queue.
 """
 
 from __future__ import annotations

@@ -2,7 +2,9 @@
 
 Topics (``log_time`` = simulation time since the episode started, in nanoseconds)::
 
-    /camera/<camera>        foxglove.CompressedImage   JPEG (cv2.imencode), one per camera and frame
+    /camera/<camera>        foxglove.CompressedVideo   the dataset video's own frame (H.264, Annex B:
+                                                       ``collection.video_frames``), one per camera and frame
+                            foxglove.CompressedImage   or a JPEG (cv2.imencode) where the codec is not H.264
     /joint_states           wall.JointState            observation.state, named
     /joint_targets          wall.JointState            raw actuator targets, named
     /action                 wall.Action                the 26-D action, named, with the DoF mask
@@ -20,7 +22,7 @@ from __future__ import annotations
 import base64
 import contextlib
 import json
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 import cv2
@@ -57,16 +59,18 @@ def _schema(title: str, description: str, properties: dict) -> dict:
     return {"title": title, "description": description, "type": "object", "properties": properties}
 
 
+# A camera frame's bytes in one of a format's encodings; an image and a video frame share the fields.
+_CODED_FRAME = {
+    "timestamp": _TIME,
+    "frame_id": {"type": "string"},
+    "data": {"type": "string", "contentEncoding": "base64"},
+    "format": {"type": "string"},
+}
+
 SCHEMAS: dict[str, dict] = {
-    "foxglove.CompressedImage": _schema(
-        "foxglove.CompressedImage",
-        "A compressed image",
-        {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "data": {"type": "string", "contentEncoding": "base64"},
-            "format": {"type": "string"},
-        },
+    "foxglove.CompressedImage": _schema("foxglove.CompressedImage", "A compressed image", _CODED_FRAME),
+    "foxglove.CompressedVideo": _schema(
+        "foxglove.CompressedVideo", "A single frame of a compressed video bitstream", _CODED_FRAME
     ),
     "foxglove.PoseInFrame": _schema(
         "foxglove.PoseInFrame",
@@ -158,10 +162,13 @@ def episode_mcap(
     instruction: str,
     metadata: dict[str, str] | None = None,
     jpeg_quality: int = 90,
-) -> Iterator[Callable[[RecordedFrame], None]]:
-    """Open one episode's MCAP file; yields ``write(frame)`` (images filled in) to call per frame.
+    video_format: str = "h264",
+) -> Iterator[Callable[..., None]]:
+    """Open one episode's MCAP file; yields ``write(frame, video=None)`` to call per frame.
 
-    The file appears at ``path`` only when the block exits cleanly.
+    ``video`` maps each camera to that frame's encoded video frame (``video_format``, Annex B);
+    without it the frame's images are written as JPEG. The file appears at ``path`` only when the
+    block exits cleanly.
     """
     mask = schema.dof_mask_array().tolist()
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
@@ -172,10 +179,12 @@ def episode_mcap(
         ch.write("/events", "foxglove.Log", 0, _log(0, instruction, "instruction"))
         t0: list[float] = []  # the first frame's time: log times count from the episode start
 
-        def write(frame: RecordedFrame) -> None:
+        def write(frame: RecordedFrame, video: Mapping[str, bytes] | None = None) -> None:
             if not t0:
                 t0.append(frame.time)
-            _write_frame(ch, frame, schema, mask, int(round((frame.time - t0[0]) * 1e9)), jpeg_quality)
+            t = int(round((frame.time - t0[0]) * 1e9))
+            _write_cameras(ch, frame, schema.cameras, t, jpeg_quality, video, video_format)
+            _write_state(ch, frame, mask, schema, t)
 
         yield write
         writer.finish()
@@ -188,11 +197,18 @@ def write_episode_mcap(
     instruction: str,
     metadata: dict[str, str] | None = None,
     jpeg_quality: int = 90,
+    video: Mapping[str, Sequence[bytes]] | None = None,
+    video_format: str = "h264",
 ) -> Path:
-    """Write one episode's frames (images already filled in) to ``path``; returns ``path``."""
-    with episode_mcap(path, schema, instruction, metadata, jpeg_quality) as write:
-        for frame in frames:
-            write(frame)
+    """Write one episode's frames to ``path``; returns ``path``. The cameras come from ``video``
+    (camera -> one encoded frame per frame, see :func:`episode_mcap`), else from the frames' images."""
+    if video is not None:
+        for cam in schema.cameras:
+            if len(video[cam]) != len(frames):
+                raise CollectionError(f"camera {cam!r} has {len(video[cam])} video frames for {len(frames)} frames")
+    with episode_mcap(path, schema, instruction, metadata, jpeg_quality, video_format) as write:
+        for k, frame in enumerate(frames):
+            write(frame, None if video is None else {cam: video[cam][k] for cam in schema.cameras})
     return Path(path)
 
 
@@ -200,14 +216,33 @@ def _log(t_ns: int, message: str, name: str) -> dict:
     return {"timestamp": _stamp(t_ns), "level": LOG_INFO, "message": message, "name": name, "file": "", "line": 0}
 
 
-def _write_frame(ch: _Channels, frame: RecordedFrame, schema: DatasetSchema, mask: list, t: int, quality: int) -> None:
+def _write_cameras(
+    ch: _Channels,
+    frame: RecordedFrame,
+    cameras: Sequence[str],
+    t: int,
+    quality: int,
+    video: Mapping[str, bytes] | None,
+    video_format: str,
+) -> None:
     stamp = _stamp(t)
-    if frame.images is None:
+    if video is None and frame.images is None:
         raise CollectionError("a frame has no images; render them before writing the MCAP file")
-    for cam in schema.cameras:
-        data = base64.b64encode(encode_jpeg(frame.images[cam], quality)).decode()
-        image = {"timestamp": stamp, "frame_id": cam, "data": data, "format": "jpeg"}
-        ch.write(f"/camera/{cam}", "foxglove.CompressedImage", t, image)
+    for cam in cameras:
+        if video is not None:
+            msg = {"timestamp": stamp, "frame_id": cam, "data": _b64(video[cam]), "format": video_format}
+            ch.write(f"/camera/{cam}", "foxglove.CompressedVideo", t, msg)
+        else:
+            msg = {"timestamp": stamp, "frame_id": cam, "data": _b64(encode_jpeg(frame.images[cam], quality))}
+            ch.write(f"/camera/{cam}", "foxglove.CompressedImage", t, {**msg, "format": "jpeg"})
+
+
+def _b64(data: bytes) -> str:
+    return base64.b64encode(data).decode()
+
+
+def _write_state(ch: _Channels, frame: RecordedFrame, mask: list, schema: DatasetSchema, t: int) -> None:
+    stamp = _stamp(t)
     vectors = {
         "/joint_states": {"name": list(schema.state_names), "position": frame.state.tolist()},
         "/joint_targets": {"name": list(schema.joint_target_names), "position": frame.joint_targets.tolist()},

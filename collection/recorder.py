@@ -25,8 +25,9 @@ save runs on that worker thread; one with a ``render_many(states)`` method (e.g.
 it can draw them in parallel; the next queued save's stream is started as soon as the current one
 has fed its last frame, so the workers draw through the ~3 s its metadata and sealing take. Videos
 are encoded while frames are added (lerobot's ``streaming_encoding``: no PNG round trip), one
-encoder thread per camera; ``progress()`` reports each queued save's frames done, for progress
-bars and ETAs.
+encoder thread per camera, and the MCAP file's camera topics are those videos' own H.264 frames
+(``collection.video_frames``), not a second encoding; ``progress()`` reports each queued save's
+frames done, for progress bars and ETAs.
 """
 
 from __future__ import annotations
@@ -51,9 +52,10 @@ from collection.encoding import DEFAULT_CODEC, check_codec, quiet_encoders, tune
 from collection.errors import CollectionError
 from collection.features import ACTION, CURRENT_KEYS, STATE, DatasetSchema, FeatureKeys, image_key, keys_of
 from collection.frame import RecordedFrame
-from collection.mcap_writer import episode_mcap
+from collection.mcap_writer import episode_mcap, write_episode_mcap
 from collection.names import safe_child
 from collection.pending import PENDING_DIR, PendingEpisode, PendingStore
+from collection.video_frames import annexb_frames, mcap_video_format
 from sim.action_space import ACTION_DIM
 
 INFO_PATH = "meta/info.json"
@@ -410,6 +412,8 @@ class Recorder:
             self._ds.save_episode()
             _check_no_dropped_frames(self._ds)
             _seal(self._ds)
+            if self._mcap_from_video:
+                self._write_video_mcap(index, episode, annotation)
             files = self._episode_files(index)
             ann = replace(
                 annotation,
@@ -441,15 +445,21 @@ class Recorder:
         self, index: int, episode: _Episode, annotation: EpisodeAnnotation, drawing: _Drawing, source: str
     ) -> None:
         """One pass over the frames: render what is missing, feed lerobot (which encodes the videos
-        as frames arrive) and the MCAP file; then start drawing the next queued save's frames.
+        as frames arrive) and, unless its cameras come from those videos once sealed
+        (:meth:`_write_video_mcap`), the MCAP file; then start drawing the next queued save's frames.
 
         Rendered images are dropped after use, so an episode recorded without images never holds
         all of them in memory at once.
         """
-        meta = {"task": annotation.task, "source": annotation.source, "episode_index": str(index)}
         mcap = (
-            episode_mcap(self.root / mcap_path(index), self.schema, episode.instruction, meta, self.jpeg_quality)
-            if self.write_mcap
+            episode_mcap(
+                self.root / mcap_path(index),
+                self.schema,
+                episode.instruction,
+                _mcap_metadata(annotation, index),
+                self.jpeg_quality,
+            )
+            if self.write_mcap and not self._mcap_from_video
             else contextlib.nullcontext(None)
         )
         mask = self.schema.dof_mask_array()
@@ -475,6 +485,29 @@ class Recorder:
                 if progress is not None:
                     progress = self._progress[source] = replace(progress, frames_done=k + 1)
         self._start_next_drawing(source)
+
+    @property
+    def _mcap_from_video(self) -> bool:
+        return self.write_mcap and mcap_video_format(self.vcodec) is not None
+
+    def _write_video_mcap(self, index: int, episode: _Episode, annotation: EpisodeAnnotation) -> None:
+        """The episode's MCAP file, its camera topics from the videos just sealed (no second encoding)."""
+        meta = self._ds.meta
+        last = meta.episodes[-1]
+        video = {}
+        for cam in self.schema.cameras:
+            key = image_key(cam)
+            span = (last[f"videos/{key}/from_timestamp"], last[f"videos/{key}/to_timestamp"])
+            video[cam] = annexb_frames(self.root / _video_file(meta, last, key), *span, meta.fps)
+        write_episode_mcap(
+            self.root / mcap_path(index),
+            episode.frames,
+            self.schema,
+            episode.instruction,
+            _mcap_metadata(annotation, index),
+            video=video,
+            video_format=mcap_video_format(self.vcodec),
+        )
 
     def _start_next_drawing(self, source: str) -> None:
         """Let the render workers start on the save queued after ``source`` while this one writes its
@@ -510,14 +543,7 @@ class Recorder:
         if last["episode_index"] != index:
             raise CollectionError(f"lerobot's last episode is {last['episode_index']}, expected {index}")
         files = [meta.data_path.format(chunk_index=last["data/chunk_index"], file_index=last["data/file_index"])]
-        for key in meta.video_keys:
-            files.append(
-                meta.video_path.format(
-                    video_key=key,
-                    chunk_index=last[f"videos/{key}/chunk_index"],
-                    file_index=last[f"videos/{key}/file_index"],
-                )
-            )
+        files += [_video_file(meta, last, key) for key in meta.video_keys]
         files.append(
             DEFAULT_EPISODES_PATH.format(
                 chunk_index=last["meta/episodes/chunk_index"], file_index=last["meta/episodes/file_index"]
@@ -589,6 +615,17 @@ def _lock_dataset(root: Path):
         fh.close()
         raise CollectionError(f"dataset {root} is already open in another recorder; close that one first") from None
     return fh
+
+
+def _video_file(meta, episode: dict, key: str) -> str:
+    """The video file (relative to the dataset root) that holds camera ``key`` of ``episode``, a row of
+    lerobot's episode metadata."""
+    chunk, file = episode[f"videos/{key}/chunk_index"], episode[f"videos/{key}/file_index"]
+    return meta.video_path.format(video_key=key, chunk_index=chunk, file_index=file)
+
+
+def _mcap_metadata(annotation: EpisodeAnnotation, index: int) -> dict[str, str]:
+    return {"task": annotation.task, "source": annotation.source, "episode_index": str(index)}
 
 
 def _encoder_queues(ds) -> list[tuple[object, object]]:

@@ -112,38 +112,75 @@ def test_lerobot_round_trip(tmp_path):
         assert abs(pix.mean() * 255 - image(3, k)[0, 0, 0]) < 4
 
 
-def test_mcap_round_trip(tmp_path):
+def _read_mcap(path: Path):
     from mcap.reader import make_reader
 
-    root = tmp_path / "ds"
-    with Recorder(root, make_schema()) as rec:
-        saved = record(rec, 5)
-    path = root / "mcap" / "episode_000000.mcap"
-    assert saved.annotation.mcap == "mcap/episode_000000.mcap" and path.is_file()
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         schemas = {s.name: s for s in summary.schemas.values()}
         topics = {c.id: c.topic for c in summary.channels.values()}
         counts = {topics[cid]: n for cid, n in summary.statistics.channel_message_counts.items()}
-        msgs = [(ch.topic, json.loads(m.data), m.log_time) for _, ch, m in reader.iter_messages()]
-    foxglove = {"foxglove.CompressedImage", "foxglove.PoseInFrame", "foxglove.FrameTransform", "foxglove.Log"}
-    assert foxglove <= set(schemas)
+        msgs = [
+            (ch.topic, schemas_of(summary, ch), json.loads(m.data), m.log_time) for _, ch, m in reader.iter_messages()
+        ]
+    return schemas, counts, msgs
+
+
+def schemas_of(summary, channel) -> str:
+    return summary.schemas[channel.schema_id].name
+
+
+def _nal_types(annexb: bytes) -> set[int]:
+    """The NAL unit types of an H.264 Annex B access unit (after each 00 00 01 start code)."""
+    parts = annexb.split(b"\x00\x00\x01")[1:]
+    return {p[0] & 0x1F for p in parts if p}
+
+
+@pytest.mark.parametrize("vcodec", ["h264", "hevc"])
+def test_mcap_round_trip(tmp_path, vcodec):
+    """H.264 datasets carry the video's own frames in the MCAP file (decodable on their own, parameter
+    sets before every keyframe, as Foxglove needs); other codecs a JPEG per frame."""
+    import base64
+
+    root = tmp_path / "ds"
+    with Recorder(root, make_schema(), vcodec=vcodec) as rec:
+        record(rec, 3)  # a second episode: its frames come from its own span of the videos
+        saved = record(rec, 5)
+    path = root / "mcap" / "episode_000001.mcap"
+    assert saved.annotation.mcap == "mcap/episode_000001.mcap" and path.is_file()
+    schemas, counts, msgs = _read_mcap(path)
+    image_schema = "foxglove.CompressedVideo" if vcodec == "h264" else "foxglove.CompressedImage"
+    assert {image_schema, "foxglove.PoseInFrame", "foxglove.FrameTransform", "foxglove.Log"} <= set(schemas)
     assert all(s.encoding == "jsonschema" for s in schemas.values())
-    assert json.loads(schemas["foxglove.CompressedImage"].data)["properties"]["data"]["contentEncoding"] == "base64"
+    assert json.loads(schemas[image_schema].data)["properties"]["data"]["contentEncoding"] == "base64"
     for cam in CAMS:
         assert counts[f"/camera/{cam}"] == 5
     assert counts["/joint_states"] == counts["/action"] == counts["/ee_pose/left"] == counts["/tf"] == 5
     assert counts["/events"] == 2  # the instruction, then the rubric event of frame 2
-    import base64
+    for k, cam in enumerate(CAMS):
+        frames = [(m, t) for topic, schema, m, t in msgs if topic == f"/camera/{cam}"]
+        assert all(schema == image_schema for topic, schema, _, _ in msgs if topic == f"/camera/{cam}")
+        assert [round(t * 30 / 1e9) for _, t in frames] == list(range(5))
+        data = [base64.b64decode(m["data"]) for m, _ in frames]
+        if vcodec == "h264":
+            import av
 
-    topic, msg, t = next(m for m in msgs if m[0] == "/camera/left_wrist" and m[1]["timestamp"]["nsec"] > 0)
-    jpeg = cv2.imdecode(np.frombuffer(base64.b64decode(msg["data"]), np.uint8), cv2.IMREAD_COLOR)
-    i = round(t * 30 / 1e9)
-    assert jpeg.shape == (H, W, 3) and abs(int(jpeg[0, 0, 0]) - int(image(i, 1)[0, 0, 0])) < 4
-    events = [m[1]["message"] for m in msgs if m[0] == "/events"]
+            assert {m["format"] for m, _ in frames} == {"h264"}
+            assert all(d.startswith((b"\x00\x00\x00\x01", b"\x00\x00\x01")) for d in data)  # Annex B
+            assert {7, 8, 5} <= _nal_types(data[0]) and {7, 8, 5} <= _nal_types(data[2])  # SPS, PPS, IDR
+            decoder = av.CodecContext.create("h264", "r")
+            decoded = [f.to_ndarray(format="rgb24") for d in data for f in decoder.decode(av.Packet(d))]
+            decoded += [f.to_ndarray(format="rgb24") for f in decoder.decode(None)]
+        else:
+            assert {m["format"] for m, _ in frames} == {"jpeg"}
+            decoded = [cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR) for d in data]
+        assert len(decoded) == 5
+        for i, pix in enumerate(decoded):  # a constant colour survives either lossy coding
+            assert pix.shape == (H, W, 3) and abs(int(pix[0, 0, 0]) - int(image(i, k)[0, 0, 0])) < 4
+    events = [m["message"] for topic, _, m, _ in msgs if topic == "/events"]
     assert events == ["stack the cubes", "scored grasp (+2)"]
-    action = next(m[1] for m in msgs if m[0] == "/action")
+    action = next(m for topic, _, m, _ in msgs if topic == "/action")
     assert action["name"] == list(ACTION_NAMES) and len(action["value"]) == 26
 
 

@@ -1,9 +1,11 @@
 """Recording speed in frames/s (medians), each as a fraction of the bare-render rate of the same run.
 
 0. ``bare render``: one process stepping the sim and rendering the three cameras, and one such
-   process per core at once (their sum): the most any recording can reach on this machine.
+   process per core at once (their sum), set up both as the render pool's workers are and as other
+   processes are; the faster is the most any recording can reach on this machine.
 1. ``stages``: per-frame cost of each stage of a save, measured alone (render from physics state,
-   lerobot ``add_frame`` with streaming encoding per codec, MCAP JPEG, parquet + metadata).
+   lerobot ``add_frame`` with streaming encoding per codec, MCAP JPEG, parquet + metadata; and the
+   H.264 save with its MCAP file, whose cameras are the video's own frames).
 2. ``save``: a recorder saving pre-rolled episodes whose images are drawn by a render pool of
    ``--workers`` processes (the studio's background save; ``--nice`` as the studio runs it).
 3. ``demos``: ``record_demos`` end to end with ``--workers`` render processes.
@@ -12,19 +14,25 @@
    started while the previous one seals; + sealing reloads only the newest episode-metadata file;
    + lerobot's per-save image embedding skipped for tables with no image column; + image statistics
    on every 4th frame; + that metadata file read with pyarrow instead of ``datasets``; + x264's
-   ``ultrafast`` preset),
-   ``--rounds`` times in turn, each run right after a bare
-   render of its own (the machine's speed drifts), so each lever's gain is measured in one run.
+   ``ultrafast`` preset; + the MCAP file's cameras taken from the video's frames instead of a JPEG
+   each; + llvmpipe drawing on the render worker's own thread), ``--rounds`` times in turn (from
+   lever ``--first`` on), each run right after a bare render of its own (the machine's speed drifts),
+   so each lever's gain is measured in one run.
+5. ``--interleave``: ``wall-studio demos`` end to end against a bare render of as many processes,
+   the two taking turns on the machine a second at a time (SIGSTOP / SIGCONT), ``--rounds`` times:
+   this machine's speed swings by 2x within seconds, so a bare render timed minutes before or after
+   a run is a poor reference for it. ``--demos-tree`` times another checkout's demos (an A/B).
 
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 python benchmarks/record_speed.py [--size 224] [--frames 90]
 [--episodes 3] [--task color_block_sorting] [--codecs h264,libsvtav1] [--workers N] [--skip-demos]
-[--levers] [--rounds 2]``
+[--levers] [--rounds 2] [--first 0] [--interleave] [--demos-tree PATH]``
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import statistics
 import tempfile
 import time
@@ -59,13 +67,21 @@ def _bare_worker(args) -> float:
     return bare_render(*args)
 
 
-def bare_render_parallel(task: str, size: int, frames: int, workers: int) -> float:
-    """Sum of ``workers`` bare-render processes running at once."""
+def _bare_init(worker_settings: bool) -> None:
+    configure_environment(render_worker=worker_settings)  # before the worker first imports mujoco
+
+
+def bare_render_parallel(task: str, size: int, frames: int, workers: int, worker_settings: bool = True) -> float:
+    """Sum of ``workers`` bare-render processes running at once, set up as the render pool's workers
+    are (``sim.env_defaults.WORKER_DEFAULTS``), or without ``worker_settings`` as any other process
+    (llvmpipe then hands each draw to a thread per core)."""
     import concurrent.futures
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+    with concurrent.futures.ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_bare_init, initargs=(worker_settings,)
+    ) as pool:
         return sum(pool.map(_bare_worker, [(task, size, frames)] * workers))
 
 
@@ -109,17 +125,17 @@ def bench_stages(task: str, size: int, frames: int, codecs: list[str]) -> dict:
     out["mcap_jpeg"] = (time.perf_counter() - t0) / frames * 1e3
     for f, im in zip(eps, images, strict=True):
         f.images = im
-    for codec in codecs:
+    for codec, mcap in [(c, False) for c in codecs] + [("h264", True)]:
         with (
             tempfile.TemporaryDirectory() as tmp,
-            Recorder(Path(tmp) / "ds", schema, vcodec=codec, write_mcap=False) as rec,
+            Recorder(Path(tmp) / "ds", schema, vcodec=codec, write_mcap=mcap) as rec,
         ):
             rec.start_episode(goal)
             for f in eps:
                 rec.add_frame(f)
             t0 = time.perf_counter()  # images given: lerobot add_frame + streaming encode + parquet + stats
             rec.save_episode(EpisodeAnnotation(task, "aloha", "scripted", goal))
-            out[f"lerobot_{codec}"] = (time.perf_counter() - t0) / frames * 1e3
+            out[f"lerobot_{codec}" + ("+mcap" if mcap else "")] = (time.perf_counter() - t0) / frames * 1e3
     return out
 
 
@@ -172,6 +188,8 @@ LEVERS = (
     "+ stats on every 4th frame",
     "+ seal reads that file with pyarrow",
     "+ x264 ultrafast",
+    "+ MCAP from the video's frames",
+    "+ llvmpipe on one thread",
 )
 
 
@@ -209,30 +227,131 @@ def _demos_with_levers(n: int, a) -> float:
         "from lerobot.datasets.utils import load_episodes\n"
         f"r._episodes_file_of = r._episodes_file_of if {n >= 6} else rs._episodes_file_via_datasets if {n >= 3} "
         "else (lambda root, latest: load_episodes(root))\n"
+        f"r.mcap_video_format = r.mcap_video_format if {n >= 8} else (lambda vcodec: None)\n"
         f"print(json.dumps(rs.bench_demos({a.task!r}, {a.size}, {a.frames}, {a.episodes}, 'h264', {a.workers})))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    env = dict(os.environ)
+    if n < 9:  # render workers keep llvmpipe's default, a rasteriser thread per core
+        env["LP_NUM_THREADS"] = str(os.cpu_count())
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, env=env).stdout
     return json.loads(out.strip().splitlines()[-1])["end_to_end"]
 
 
 def bench_levers(a) -> None:
     """Each run's rate over a 2-process bare render measured just before it: this machine's speed
     drifts by 2x within minutes, so only adjacent figures compare."""
-    ratios: dict[int, list[float]] = {n: [] for n in range(len(LEVERS))}
-    rates: dict[int, list[float]] = {n: [] for n in range(len(LEVERS))}
+    ratios: dict[int, list[float]] = {n: [] for n in range(a.first, len(LEVERS))}
+    rates: dict[int, list[float]] = {n: [] for n in ratios}
     for _ in range(a.rounds):
         for n in ratios:
             bare = bare_render_parallel(a.task, a.size, a.frames, a.workers)
             rates[n].append(_demos_with_levers(n, a))
             ratios[n].append(rates[n][-1] / bare)
-    base = statistics.median(ratios[0])
-    for n, name in enumerate(LEVERS):
+    base = statistics.median(ratios[a.first])
+    for n in ratios:
         med = statistics.median(ratios[n])
         print(
-            f"demos, {name:30s}: median {med:.2f} of the bare render just before it, {med / base:.2f}x "
-            f"lerobot's settings  (frames/s: {', '.join(f'{r:.1f}' for r in rates[n])}; "
+            f"demos, {LEVERS[n]:30s}: median {med:.2f} of the bare render just before it, {med / base:.2f}x "
+            f"'{LEVERS[a.first]}'  (frames/s: {', '.join(f'{r:.1f}' for r in rates[n])}; "
             f"ratios: {', '.join(f'{r:.2f}' for r in ratios[n])})"
         )
+
+
+def _bare_forever(task: str, size: int, counter: str) -> None:
+    """A bare render (as :func:`bare_render`, set up as a render worker) until killed; the frames drawn
+    so far are kept in the 8 bytes of the file ``counter``."""
+    importlib.import_module(f"sim.tasks.{task}")
+    from collection.from_env import render_cameras
+    from sim.env import make_env
+
+    env = make_env("aloha", task, seed=0, image_size=(size, size))
+    expert = env.task.expert(env.layout)
+    fd = os.open(counter, os.O_RDWR | os.O_CREAT)
+    n = 0
+    while True:
+        if env.done or expert.done:  # the same layout again: the scene keeps moving
+            env.reset()
+            expert = env.task.expert(env.layout)
+        env.step(expert.act(env.view))
+        render_cameras(env)
+        n += 1
+        os.pwrite(fd, n.to_bytes(8, "little"), 0)
+
+
+def interleaved(a, slice_s: float = 1.0) -> tuple[float, float, int]:
+    """``wall-studio demos`` end to end and a bare render of ``a.workers`` processes, taking turns on
+    the machine (each process group stopped with SIGSTOP while the other runs, ``slice_s`` seconds
+    each), so both meet the same machine: this one's speed swings by 2x within seconds, which
+    comparing runs made minutes apart cannot average out. Returns (demos frames/s, bare frames/s,
+    demos frames), each over the time it ran."""
+    import signal
+    import subprocess
+    import sys
+
+    def group(cmd: list[str], cwd: str | None = None) -> subprocess.Popen:
+        out = subprocess.DEVNULL
+        return subprocess.Popen(cmd, start_new_session=True, stdout=out, stderr=out, cwd=cwd)
+
+    def signal_all(procs, sig) -> None:
+        for proc in procs:
+            os.killpg(proc.pid, sig)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        counters = [str(Path(tmp) / f"bare{i}") for i in range(a.workers)]
+        me = [sys.executable, __file__, "--task", a.task, "--size", str(a.size), "--bare-forever"]
+        bare = [group([*me, c]) for c in counters]
+        demos = group(
+            [sys.executable, "-m", "app.cli", "demos", "--task", a.task, "--episodes", str(a.episodes)]
+            + ["--image-size", str(a.size), "--workers", str(a.workers), "--root", str(Path(tmp) / "data")],
+            cwd=a.demos_tree,
+        )
+        signal_all([demos], signal.SIGSTOP)
+
+        def drawn() -> int:
+            return sum(int.from_bytes(Path(c).read_bytes() or bytes(8), "little") for c in counters if Path(c).exists())
+
+        while drawn() < 10 * a.workers:  # the bare processes' start-up is not what we time
+            time.sleep(0.1)
+        signal_all(bare, signal.SIGSTOP)
+        demos_s = bare_s = 0.0
+        bare_frames = 0
+        try:
+            while demos.poll() is None:
+                signal_all([demos], signal.SIGCONT)
+                t0 = time.perf_counter()
+                while demos.poll() is None and time.perf_counter() - t0 < slice_s:
+                    time.sleep(0.01)
+                if demos.poll() is None:
+                    signal_all([demos], signal.SIGSTOP)
+                demos_s += time.perf_counter() - t0
+                n0, t0 = drawn(), time.perf_counter()
+                signal_all(bare, signal.SIGCONT)
+                time.sleep(slice_s)
+                signal_all(bare, signal.SIGSTOP)
+                bare_s += time.perf_counter() - t0
+                bare_frames += drawn() - n0
+        finally:
+            signal_all(bare, signal.SIGKILL)
+            if demos.poll() is None:
+                signal_all([demos], signal.SIGKILL)
+        if demos.returncode != 0:
+            raise RuntimeError(f"wall-studio demos failed (exit {demos.returncode})")
+        import pyarrow.parquet as pq
+
+        frames = sum(pq.ParquetFile(f).metadata.num_rows for f in Path(tmp, "data").glob("*/data/*/*.parquet"))
+    return frames / demos_s, bare_frames / bare_s, frames
+
+
+def bench_interleaved(a) -> None:
+    ratios = []
+    for r in range(a.rounds):
+        demos, bare, frames = interleaved(a)
+        ratios.append(demos / bare)
+        print(
+            f"interleaved round {r + 1}: wall-studio demos {demos:.1f} frames/s end to end ({a.episodes} episodes, "
+            f"{frames} frames), bare render {bare:.1f} frames/s over the same seconds: ratio {demos / bare:.3f}"
+        )
+    print(f"interleaved: median ratio {statistics.median(ratios):.3f} over {a.rounds} rounds")
 
 
 def main() -> None:
@@ -249,7 +368,19 @@ def main() -> None:
     p.add_argument("--skip-demos", action="store_true")
     p.add_argument("--levers", action="store_true", help="only measure each speed-up of demos (section 4)")
     p.add_argument("--rounds", type=int, default=2, help="rounds of --levers")
+    p.add_argument("--first", type=int, default=0, help="the first lever --levers measures (0: lerobot's defaults)")
+    p.add_argument(
+        "--interleave",
+        action="store_true",
+        help="only time `wall-studio demos` (--episodes, --workers) against a bare render, taking turns (--rounds)",
+    )
+    p.add_argument("--demos-tree", default=None, help="--interleave times the demos of this checkout (an A/B)")
+    p.add_argument("--bare-forever", metavar="COUNTER", help=argparse.SUPPRESS)  # a process of --interleave
     a = p.parse_args()
+    if a.bare_forever:
+        configure_environment(render_worker=True)
+        _bare_forever(a.task, a.size, a.bare_forever)
+        return
     codecs = a.codecs.split(",")
     from collection.encoding import STATS_SIDE
 
@@ -261,11 +392,16 @@ def main() -> None:
     if a.levers:  # on its own: it measures its own bare renders
         bench_levers(a)
         return
+    if a.interleave:
+        bench_interleaved(a)
+        return
     bare1 = bare_render(a.task, a.size, a.frames)
-    bare_n = bare_render_parallel(a.task, a.size, a.frames, a.workers)
+    bare_w = bare_render_parallel(a.task, a.size, a.frames, a.workers)
+    bare_d = bare_render_parallel(a.task, a.size, a.frames, a.workers, worker_settings=False)
+    bare_n = max(bare_w, bare_d)  # the limit: whichever set-up renders faster on this machine
     print(
-        f"bare render: 1 process {bare1:.1f} frames/s | {a.workers} processes {bare_n:.1f} frames/s "
-        f"({bare_n / bare1:.2f}x)"
+        f"bare render: 1 process {bare1:.1f} frames/s | {a.workers} processes {bare_w:.1f} frames/s set up as "
+        f"render workers, {bare_d:.1f} as other processes ({bare_n / bare1:.2f}x one process)"
     )
     st = bench_stages(a.task, a.size, a.frames, codecs)
     print("stages (ms/frame, 3 cameras): " + " | ".join(f"{k} {v:.1f}" for k, v in st.items()))

@@ -23,6 +23,17 @@
    this machine's speed swings by 2x within seconds, so a bare render timed minutes before or after
    a run is a poor reference for it. ``--demos-tree`` times another checkout's demos (an A/B).
 
+Measured with ``--interleave`` on this 2-core machine (color_block_sorting, 224² x 3 cameras, H.264,
+2 render workers; the bare render set up as the workers are):
+
+    wall-studio demos, 20 episodes (8,188 frames)       0.782, 0.788 of the bare render (47.8, 53.4 frames/s)
+    10 episodes (4,029 frames), before these two levers  0.701, 0.703 (42.4, 45.9 frames/s)
+      + MCAP from the video's frames                     0.721 (39.8 frames/s)
+      + llvmpipe on one thread                           0.762, 0.757 (50.1, 48.4 frames/s)
+
+(fewer episodes pay more for the start-up). The bare render itself drew 72.7 frames/s set up as a
+render worker against 56.0 as another process, in one run.
+
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 python benchmarks/record_speed.py [--size 224] [--frames 90]
 [--episodes 3] [--task color_block_sorting] [--codecs h264,libsvtav1] [--workers N] [--skip-demos]
 [--levers] [--rounds 2] [--first 0] [--interleave] [--demos-tree PATH]``

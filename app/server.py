@@ -14,6 +14,7 @@ from pathlib import Path
 
 from app.live import RateMeter
 from app.studio import Studio, StudioConfig
+from app.warm import warm_up
 
 SCENE_HZ = 30.0
 
@@ -50,7 +51,7 @@ class StudioServer:
         self.jobs = shared_registry(studio.config.data_dir)
         # The Train / Rollouts / Ask tabs import the model code (several seconds): import it now, in the
         # background, so the first browser does not wait for it.
-        threading.Thread(target=_warm_imports, name="wall-warm-imports", daemon=True).start()
+        threading.Thread(target=warm_up, name="wall-warm-imports", daemon=True).start()
         self._thread = threading.Thread(target=self._run, name="wall-scene", daemon=True)
         self._thread.start()
 
@@ -115,18 +116,6 @@ class StudioServer:
         self._thread.join(5.0)
         self.server.stop()
         self.studio.close()
-
-
-def _warm_imports() -> None:
-    try:
-        import plotly.graph_objects  # noqa: F401
-
-        import app.panels.ask  # noqa: F401
-        import app.panels.rollouts  # noqa: F401
-        import policy.config  # noqa: F401
-        import policy.inference.checkpoint_files  # noqa: F401
-    except Exception:  # noqa: BLE001 - the tab that needs it reports the failure itself
-        traceback.print_exc()
 
 
 def start(

@@ -418,3 +418,34 @@ def test_kill_with_stopped_episodes_queued_saves_them_next_time(tmp_path):
     assert (first.source, first.num_frames, second.num_frames) == ("teleop", 4, 6)
     assert second.seed == first.seed + 1  # each episode kept its own layout seed
     assert not any((root / ".wall_pending").iterdir())
+
+
+def test_heavy_imports_wait_for_each_other(monkeypatch):
+    """The server's warm-up and a recording opening its dataset never import heavy modules at once
+    (torchvision fails when two threads import it together): the second import waits for the first."""
+    import threading
+
+    from app import warm
+
+    started, release, order = threading.Event(), threading.Event(), []
+
+    def fake_import(name):
+        order.append(f"start {name}")
+        if name == "slow":
+            started.set()
+            release.wait(10)
+        order.append(f"end {name}")
+
+    monkeypatch.setattr(warm, "_import", fake_import)
+    first = threading.Thread(target=warm.import_heavy, args=("slow",))
+    first.start()
+    assert started.wait(10)
+    second = threading.Thread(target=warm.import_heavy, args=("fast",))
+    second.start()
+    second.join(0.3)
+    assert second.is_alive() and order == ["start slow"]  # waiting for the first
+    release.set()
+    first.join(10)
+    second.join(10)
+    assert order == ["start slow", "end slow", "start fast", "end fast"]
+    assert warm.WARM_MODULES[0] == "lerobot.datasets.lerobot_dataset"  # what a recording waits for comes first

@@ -132,8 +132,10 @@ class RecordingController:
 
     def recorder(self, name: str, schema):
         """The (cached) recorder of dataset ``name``; creates or resumes it. Schema mismatches raise."""
+        from app.warm import import_heavy
         from collection.recorder import Recorder
 
+        import_heavy("lerobot.datasets.lerobot_dataset")  # not beside the server's warm-up (app.warm)
         with self._lock:
             rec = self._recorders.get(name)
             if rec is not None:

@@ -14,9 +14,9 @@ import importlib
 import threading
 import traceback
 
-# lerobot first: the first recording or pending save waits for it, the tabs below for the rest.
+# What the Train / Rollouts / Ask tabs need. lerobot is not among them: the first recording imports it
+# (``import_heavy``, waiting at most for the one warm-up import in progress), as it did before the lock.
 WARM_MODULES = (
-    "lerobot.datasets.lerobot_dataset",
     "plotly.graph_objects",
     "app.panels.ask",
     "app.panels.rollouts",

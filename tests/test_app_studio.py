@@ -448,4 +448,3 @@ def test_heavy_imports_wait_for_each_other(monkeypatch):
     first.join(10)
     second.join(10)
     assert order == ["start slow", "end slow", "start fast", "end fast"]
-    assert warm.WARM_MODULES[0] == "lerobot.datasets.lerobot_dataset"  # what a recording waits for comes first

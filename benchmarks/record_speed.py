@@ -56,8 +56,9 @@ configure_environment()  # before anything imports mujoco, huggingface_hub or to
 from collection import EpisodeAnnotation, Recorder  # noqa: E402
 
 
-def bare_render(task: str, size: int, frames: int) -> float:
-    """frames/s of one process stepping the expert's rollout and rendering every camera."""
+def _bare_frames(task: str, size: int):
+    """One process stepping the expert's rollout and rendering every camera, a frame per ``next``; the
+    same layout again when the expert is done, so the scene keeps moving."""
     importlib.import_module(f"sim.tasks.{task}")
     from collection.from_env import render_cameras
     from sim.env import make_env
@@ -65,12 +66,27 @@ def bare_render(task: str, size: int, frames: int) -> float:
     env = make_env("aloha", task, seed=0, image_size=(size, size))
     expert = env.task.expert(env.layout)
     render_cameras(env)  # GL start-up is not what we time
+    try:
+        while True:
+            if env.done or expert.done:
+                env.reset()
+                expert = env.task.expert(env.layout)
+            env.step(expert.act(env.view))
+            render_cameras(env)
+            yield
+    finally:
+        env.close()
+
+
+def bare_render(task: str, size: int, frames: int) -> float:
+    """frames/s of one process stepping the expert's rollout and rendering every camera."""
+    drawn = _bare_frames(task, size)
+    next(drawn)  # the first frame pays for the start-up
     t0 = time.perf_counter()
     for _ in range(frames):
-        env.step(expert.act(env.view))
-        render_cameras(env)
+        next(drawn)
     rate = frames / (time.perf_counter() - t0)
-    env.close()
+    drawn.close()
     return rate
 
 
@@ -271,21 +287,8 @@ def bench_levers(a) -> None:
 def _bare_forever(task: str, size: int, counter: str) -> None:
     """A bare render (as :func:`bare_render`, set up as a render worker) until killed; the frames drawn
     so far are kept in the 8 bytes of the file ``counter``."""
-    importlib.import_module(f"sim.tasks.{task}")
-    from collection.from_env import render_cameras
-    from sim.env import make_env
-
-    env = make_env("aloha", task, seed=0, image_size=(size, size))
-    expert = env.task.expert(env.layout)
     fd = os.open(counter, os.O_RDWR | os.O_CREAT)
-    n = 0
-    while True:
-        if env.done or expert.done:  # the same layout again: the scene keeps moving
-            env.reset()
-            expert = env.task.expert(env.layout)
-        env.step(expert.act(env.view))
-        render_cameras(env)
-        n += 1
+    for n, _ in enumerate(_bare_frames(task, size), start=1):
         os.pwrite(fd, n.to_bytes(8, "little"), 0)
 
 

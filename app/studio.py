@@ -50,6 +50,7 @@ class StudioConfig:
     image_size: tuple[int, int] = (224, 224)  # recorded camera frames (height, width)
     panel_size: int = 112  # live camera panels, pixels per side
     camera_hz: float = 15.0
+    camera_hz_while_saving: float = 5.0  # the panels give their CPU to background saves
     vcodec: str = "h264"  # collection.encoding.DEFAULT_CODEC: keeps up with rendering on a CPU
     render_workers: int | None = None  # processes that draw saved episodes' cameras; None: one per core
     write_mcap: bool = True
@@ -90,7 +91,12 @@ class Studio:
             self.recording.resume_pending()
         self.loop = SimLoop(self._tick, config.fps, on_error=self._thread_error)
         self.cameras = CameraFeed(
-            self.snapshots, size=config.panel_size, max_hz=config.camera_hz, on_error=self._thread_error
+            self.snapshots,
+            size=config.panel_size,
+            max_hz=config.camera_hz,
+            on_error=self._thread_error,
+            busy=self.recording.saving,
+            busy_hz=config.camera_hz_while_saving,
         )
         self._listeners: list[Callable[[str, str], None]] = []
         self.errors: list[str] = []  # background-thread errors, newest last

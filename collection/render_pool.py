@@ -85,10 +85,16 @@ class RenderPool:
 
     def warm_up(self, scene: Scene | None = None, wait: bool = True) -> None:
         """Start the workers now (each takes ~2 s to import MuJoCo and build a scene) instead of on
-        the first save; with ``scene`` they also build it. ``wait=False`` returns at once (a failure
-        then shows on the first render)."""
-        pool = self._pool()
-        futures = [pool.submit(_warm, scene) for _ in range(self.workers)]
+        the first save; with ``scene`` they also build it and draw one frame. ``wait=False`` returns
+        at once (a failure then shows on the first render; a broken pool is restarted on it)."""
+        try:
+            pool = self._pool()
+            futures = [pool.submit(_warm, scene) for _ in range(self.workers)]
+        except concurrent.futures.process.BrokenProcessPool as e:
+            self._reset()
+            if wait:
+                raise CollectionError(f"a render worker died ({e}); the pool restarts on the next save") from e
+            return
         if wait:
             for f in futures:
                 f.result()
@@ -246,8 +252,8 @@ def _env_for(scene: Scene):
 def _warm(scene: Scene | None) -> None:
     import sim  # noqa: F401  (MuJoCo with EGL)
 
-    if scene is not None:
-        _env_for(scene)
+    if scene is not None:  # one frame builds the cameras' GL contexts too (~1 s a worker on a CPU)
+        _render_chunk(scene, _env_for(scene).physics_state()[None])
 
 
 def _render_chunk(scene: Scene, states: np.ndarray) -> list[dict[str, np.ndarray]]:

@@ -107,7 +107,11 @@ def test_recording_controls(recorded):
     try:
         with pytest.raises(AppError, match="not recording"):
             studio.stop_recording(1)
+        assert not studio.recording.saving() and not studio.cameras.slowed()  # both saves are done
+        studio.recording.pool.close()
         studio.start_recording(1)
+        # The workers start (and build the scene) while the operator records, not when the save begins.
+        assert studio.recording.pool._executor is not None
         studio.step(4)
         with pytest.raises(AppError, match="already recording"):
             studio.start_recording(1)

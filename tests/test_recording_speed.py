@@ -10,6 +10,7 @@ import os
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from test_collection import annotation, frame, make_schema
 
 from collection import Recorder
@@ -173,3 +174,34 @@ def test_image_bytes_are_embedded_only_where_a_table_has_images(tmp_path):
     assert table.data.column("img")[0]["bytes"].as_py() is None
     embedded = embed_images_if_any(table)
     assert embedded.data.column("img")[0]["bytes"].as_py()[:4] == b"\x89PNG"
+
+
+def test_a_broken_pool_warms_up_quietly_unless_asked_to_wait(monkeypatch):
+    import concurrent.futures.process
+
+    from collection.errors import CollectionError
+    from collection.render_pool import RenderPool
+
+    pool = RenderPool(1)
+
+    def broken():
+        raise concurrent.futures.process.BrokenProcessPool("worker killed")
+
+    monkeypatch.setattr(pool, "_pool", broken)
+    pool.warm_up(wait=False)  # a recording's start must not fail because a renderer died earlier
+    with pytest.raises(CollectionError, match="render worker died"):
+        pool.warm_up(wait=True)
+
+
+def test_the_camera_feed_slows_while_episodes_save():
+    from app.live.camera_feed import CameraFeed
+    from app.live.latest import Latest
+
+    saving = [False]
+    feed = CameraFeed(Latest(), max_hz=15.0, busy=lambda: saving[0], busy_hz=5.0)
+    assert not feed.slowed() and feed.current_period() == pytest.approx(1 / 15)
+    saving[0] = True
+    assert feed.slowed() and feed.current_period() == pytest.approx(1 / 5)
+    # A busy rate above the normal one never speeds the feed up; no busy test: never slowed.
+    assert CameraFeed(Latest(), max_hz=5.0, busy=lambda: True, busy_hz=30.0).current_period() == pytest.approx(1 / 5)
+    assert not CameraFeed(Latest()).slowed()

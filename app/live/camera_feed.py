@@ -1,7 +1,9 @@
 """Camera streaming: renders the live robot's cameras at panel size on the feed's own thread.
 
 This is the logic behind the camera panels (their view is :mod:`app.panels.cameras`). The feed renders from the newest tick snapshot only (stale ticks are skipped), on its own render twin,
-so a slow software rasteriser lowers the panel rate but never the control rate. Other panels that need
+so a slow software rasteriser lowers the panel rate but never the control rate. While episodes save in
+the background (``busy()``) the feed drops to ``busy_hz``: on a CPU its three cameras cost as much as
+a save's renderer, and the save needs those cycles more than a preview does. Other panels that need
 an image of the live scene (Ask) ask the feed with :meth:`CameraFeed.render_now`, which renders on the
 feed's thread: the twin's GL contexts are bound to it, and a render from any other thread would fail.
 """
@@ -38,10 +40,14 @@ class CameraFeed:
         size: int = 112,
         max_hz: float = 15.0,
         on_error: Callable[[BaseException], None] | None = None,
+        busy: Callable[[], bool] | None = None,
+        busy_hz: float = 5.0,
     ) -> None:
         self._snapshots = snapshots
         self.size = int(size)
         self.period = 1.0 / max_hz
+        self.busy_period = max(self.period, 1.0 / busy_hz)
+        self._busy = busy
         self.frames: Latest[CameraFrame] = Latest()
         self.meter = RateMeter(window=100)
         self._on_error = on_error
@@ -52,6 +58,13 @@ class CameraFeed:
         self._thread: threading.Thread | None = None
         self._requests: queue.SimpleQueue = queue.SimpleQueue()  # (cameras, size, future) for render_now
         self.enabled = True
+
+    def slowed(self) -> bool:
+        """Whether the feed runs at ``busy_hz`` now (background saves are running)."""
+        return self._busy is not None and self._busy()
+
+    def current_period(self) -> float:
+        return self.busy_period if self.slowed() else self.period
 
     def retarget(self, epoch: int, spec: EnvSpec) -> None:
         """The live env changed (new robot/task/seed); the feed thread rebuilds its twin lazily."""
@@ -146,11 +159,12 @@ class CameraFeed:
                 if self._on_error is not None:
                     self._on_error(exc)
                 self._stop.wait(1.0)
-            rest = self.period - (time.perf_counter() - begin)
+            period = self.current_period()
+            rest = period - (time.perf_counter() - begin)
             while rest > 0 and not self._stop.is_set():  # keep serving render_now while pacing the feed
                 self._serve_requests()
                 self._stop.wait(min(rest, 0.05))
-                rest = self.period - (time.perf_counter() - begin)
+                rest = period - (time.perf_counter() - begin)
         self._serve_requests()
         if self._twin is not None:  # GL contexts belong to this thread: free them here
             self._twin.close()

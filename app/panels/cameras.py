@@ -40,6 +40,7 @@ class CameraPanel:
             self.images[cam].image = img
         self.shown += 1
         if self.shown % 10 == 0:
+            slowed = " · slowed while episodes save" if feed.slowed() else ""
             self.rate.content = (
-                f"camera feed {feed.meter.rate():.1f} Hz (render {feed.meter.percentiles_ms()[0]:.0f} ms)"
+                f"camera feed {feed.meter.rate():.1f} Hz (render {feed.meter.percentiles_ms()[0]:.0f} ms){slowed}"
             )

@@ -247,6 +247,8 @@ class RecordingController:
             raise AppError(f"already recording into {self.active.dataset!r}; stop or discard first")
         rec = self.recorder(meta.dataset, schema)
         rec.start_episode(meta.instruction)
+        # The save renders this scene: have the workers start and build it while the operator records.
+        self.pool.warm_up(_scene(meta.spec, rec.schema), wait=False)
         self.active = meta
         self._started_at = time.time()
         self._frames = 0
@@ -321,6 +323,10 @@ class RecordingController:
             episodes_in_dataset=rec.num_episodes if rec is not None else None,
             notices=tuple(self.notices),
         )
+
+    def saving(self) -> bool:
+        """Whether any save (of this session or resumed) is queued or running."""
+        return any(s.state == "saving" for s in self.saves)
 
     def wait(self, timeout: float | None = None) -> list:
         """Block until every queued save finished; returns the ``SavedEpisode``s (raises the first failure)."""

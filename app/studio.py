@@ -50,7 +50,7 @@ class StudioConfig:
     image_size: tuple[int, int] = (224, 224)  # recorded camera frames (height, width)
     panel_size: int = 112  # live camera panels, pixels per side
     camera_hz: float = 15.0
-    camera_hz_while_saving: float = 5.0  # the panels give their CPU to background saves
+    camera_hz_while_saving: float = 2.0  # the panels give their CPU to background saves
     vcodec: str = "h264"  # collection.encoding.DEFAULT_CODEC: keeps up with rendering on a CPU
     render_workers: int | None = None  # processes that draw saved episodes' cameras; None: one per core
     write_mcap: bool = True
@@ -462,11 +462,15 @@ class Studio:
         """
         self.lock.require(client_id)
 
-        def stop() -> SaveRecord:
+        def stop():
             rubric = self.env.rubric
-            return self.recording.stop(rubric.timeline(), rubric.progress, rubric.success)
+            return self.recording.take(rubric.timeline(), rubric.progress, rubric.success)
 
-        record = self.loop.call(stop)
+        stopped = self.loop.call(stop)
+        # Storing the episode takes ~0.1 s a recorded minute: on this thread, while the control thread
+        # ticks on (and records on, so a failure here leaves the episode recording, nothing lost).
+        record = self.recording.queue_save(stopped)
+        self.loop.call(lambda: self.recording.end(stopped))
         record.future.add_done_callback(lambda f: self._save_done(f, client_id))
         if next_seed:
             try:

@@ -6,7 +6,8 @@ opens the page in headless Chromium, takes control, and moves both arms' targets
 teleoperating, with the page open, until the save is done. It prints:
 
 - the save rate (frames/s) and how long a recorded minute takes to save;
-- the live loop's tick rate, its p99 tick time and its overruns while the save ran;
+- the live loop's tick rate, its p99 tick time and its overruns while the save ran, with when each
+  came (seconds after the stop, which also lays out the next seed's scene);
 - the bare-render rate of this machine measured in the same run (``record_speed.bare_render``: one
   process per core, stepping the sim and rendering the three cameras), and the ratio to it.
 
@@ -81,6 +82,22 @@ class Teleop(threading.Thread):
                 self.studio.teleop_set_target(self.client_id, arm, pos + offset, wxyz)
 
 
+def _overrun_times(loop, t0: float, done: threading.Event, out: list) -> threading.Thread:
+    """Note when (seconds after ``t0``) the live loop overruns, until ``done``: the counter alone does
+    not say whether a stall came with the next scene's rebuild, the save's finish, or in between."""
+
+    def watch() -> None:
+        seen = loop.overruns
+        while not done.wait(0.005):
+            if loop.overruns != seen:
+                seen = loop.overruns
+                out.append(round(time.monotonic() - t0, 2))
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    return thread
+
+
 def run(args) -> dict:
     from playwright.sync_api import sync_playwright
     from record_speed import bare_render_parallel
@@ -111,11 +128,15 @@ def run(args) -> dict:
                 time.sleep(2.0)
                 studio.start_recording(client_id)
                 time.sleep(args.record)
-                record = studio.stop_recording(client_id)
                 t_stop = time.monotonic()
                 before = studio.loop.stats()
+                saved_event, overruns_at = threading.Event(), []
+                watcher = _overrun_times(studio.loop, t_stop, saved_event, overruns_at)
+                record = studio.stop_recording(client_id)  # then the next seed's scene is laid out
                 saved = record.future.result(timeout=args.timeout)
                 save_s = time.monotonic() - t_stop
+                saved_event.set()
+                watcher.join()
                 after = studio.loop.stats()
                 teleop.stop_event.set()
                 browser.close()
@@ -134,6 +155,7 @@ def run(args) -> dict:
         "ratio_to_bare": round(rate / bare, 3),
         "loop_rate_hz": round(after.rate_hz, 2),
         "loop_overruns_during_save": after.overruns - before.overruns,
+        "loop_overruns_at_s": overruns_at,  # after the stop; the save took save_seconds
         "loop_p99_ms": round(after.p99_ms, 2),
     }
 

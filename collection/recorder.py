@@ -318,7 +318,12 @@ class Recorder:
         return self.save_episode_async(annotation, render).result()
 
     def save_episode_async(
-        self, annotation: EpisodeAnnotation, render: Renderer | None = None, *, context: dict | None = None
+        self,
+        annotation: EpisodeAnnotation,
+        render: Renderer | None = None,
+        *,
+        context: dict | None = None,
+        first: int | None = None,
     ) -> concurrent.futures.Future[SavedEpisode]:
         """Store the episode in progress on disk, hand it to the save worker and return.
 
@@ -326,14 +331,23 @@ class Recorder:
         recorded without images are rendered with ``render(physics_state)`` on the worker thread.
         ``context`` (JSON) is kept with the stored episode and handed back as ``PendingEpisode.context``
         if a later process has to finish the save, e.g. to rebuild the renderer.
+
+        ``first=n`` saves the episode's first ``n`` frames and leaves it in progress: a control loop
+        goes on adding frames while another thread stores these (~0.1 s a recorded minute), then
+        discards it; if storing fails, the episode is still being recorded, with no frame missing.
         """
         episode = self._episode
         if episode is None or not episode.frames:
             raise CollectionError("no frames recorded; nothing to save")
-        if render is None and any(f.images is None for f in episode.frames):
+        frames = episode.frames if first is None else episode.frames[:first]
+        if render is None and any(f.images is None for f in frames):
             raise CollectionError("some frames have no images; pass render=... to draw them from physics state")
-        source = self._store.write(episode.instruction, episode.frames, annotation, context or {})
-        self._episode = None
+        source = self._store.write(episode.instruction, frames, annotation, context or {})
+        if first is None:
+            self._episode = None
+        else:
+            episode = _Episode(episode.instruction)
+            episode.frames = frames
         drawing = _Drawing(render, episode.frames)
         with self._progress_lock:
             self._drawings[source] = drawing

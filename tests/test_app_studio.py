@@ -192,6 +192,33 @@ def test_no_render_breaks_a_reset_or_a_stop(tmp_path):
         s.close()
 
 
+def test_a_stop_that_cannot_store_the_episode_keeps_it_recording(recorded, monkeypatch):
+    from collection.errors import CollectionError
+    from collection.pending import PendingStore
+
+    studio, _ = recorded
+    studio.take_control(1)
+    try:
+        studio.start_recording(1, dataset="store_fails")
+        studio.step(3)
+
+        def full_disk(*a, **k):
+            raise CollectionError("could not store the stopped episode: no space left on device")
+
+        with monkeypatch.context() as m:
+            m.setattr(PendingStore, "write", full_disk)
+            with pytest.raises(CollectionError, match="no space"):
+                studio.stop_recording(1)
+        assert studio.recording_status().recording and studio.recording_status().frames == 3
+        studio.step(1)
+        record = studio.stop_recording(1, next_seed=False)
+        assert record.future.result(timeout=120).num_frames == 4
+        assert not studio.recording_status().recording
+    finally:
+        studio.set_dataset_name(None)
+        studio.release_control(1)
+
+
 def test_resume_appends(recorded, tmp_path):
     studio, _ = recorded
     name = studio.current_dataset()

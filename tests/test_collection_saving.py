@@ -246,3 +246,29 @@ def test_kill9_during_parallel_demos_keeps_saved_episodes_and_resumes_the_rest(t
         assert ds[start]["episode_index"].item() == i
         assert ds[start]["observation.images.head"].shape == (3, 32, 32)
         start += ann.get(i).num_frames
+
+
+def test_saving_the_first_frames_leaves_the_episode_recording(tmp_path, monkeypatch):
+    """The studio's stop: the control loop records on while another thread stores the episode."""
+    from collection.errors import CollectionError
+    from collection.pending import PendingStore
+
+    root = tmp_path / "ds"
+    with Recorder(root, make_schema()) as rec:
+        rec.start_episode("stack the cubes")
+        for i in range(5):
+            rec.add_frame(frame(i, rec.schema))
+
+        def full_disk(*a, **k):
+            raise CollectionError("could not store the stopped episode: no space left on device")
+
+        with monkeypatch.context() as m:
+            m.setattr(PendingStore, "write", full_disk)
+            with pytest.raises(CollectionError, match="no space"):
+                rec.save_episode_async(annotation(), first=4)
+        assert rec.recording and rec.num_frames == 5  # nothing lost; still recording
+        future = rec.save_episode_async(annotation(), first=4)
+        rec.add_frame(frame(5, rec.schema))  # ticks after the stop go to the episode in progress
+        assert future.result().num_frames == 4 and rec.num_frames == 6
+        rec.discard_episode()
+    assert load(root).meta.total_frames == 4

@@ -44,6 +44,15 @@ class EpisodeMeta:
     source: str = "teleop"
 
 
+@dataclass(frozen=True)
+class StoppedEpisode:
+    """Where the control thread stopped an episode that is not stored yet (:meth:`RecordingController.take`)."""
+
+    meta: EpisodeMeta
+    annotation: object  # collection.annotations.EpisodeAnnotation
+    frames: int  # the episode ends after this many; the loop records on until it is stored
+
+
 @dataclass
 class SaveRecord:
     dataset: str
@@ -124,6 +133,7 @@ class RecordingController:
         self.active: EpisodeMeta | None = None
         self._started_at = 0.0
         self._frames = 0
+        self._stopping = False  # between take() and queue_save(): a second stop is refused
         self.saves: list[SaveRecord] = []
         self._last_dataset: str | None = None
         self.notices: list[str] = []
@@ -267,12 +277,21 @@ class RecordingController:
 
     def stop(self, rubric: list[dict], progress: float, success: bool) -> SaveRecord:
         """Queue the episode for saving and return at once; the record's future yields a ``SavedEpisode``."""
+        stopped = self.take(rubric, progress, success)
+        record = self.queue_save(stopped)
+        self.end(stopped)
+        return record
+
+    def take(self, rubric: list[dict], progress: float, success: bool) -> StoppedEpisode:
+        """Mark where the episode ends (the control thread: this costs no tick); it goes on recording
+        until :meth:`queue_save` (any thread) has stored it and :meth:`end` (the control thread) ends it."""
         from collection.annotations import EpisodeAnnotation, RubricMark
 
         meta = self._require_active()
         if self._frames == 0:
             raise AppError("no frames recorded yet; let the episode run for at least one tick, or discard it")
-        rec = self._recorders[meta.dataset]
+        if self._stopping:
+            raise AppError("this episode is already being stopped")
         ann = EpisodeAnnotation(
             task=meta.spec.task,
             robot=meta.spec.robot,
@@ -284,18 +303,38 @@ class RecordingController:
             progress=float(progress),
             success=bool(success),
         )
-        future = rec.save_episode_async(
-            ann,
-            render=_SaveRenderer(self.pool, _scene(meta.spec, rec.schema)),
-            context={"spec": dataclasses.asdict(meta.spec)},
-        )
+        self._stopping = True
+        return StoppedEpisode(meta, ann, self._frames)
+
+    def queue_save(self, stopped: StoppedEpisode) -> SaveRecord:
+        """Store the taken episode's frames on disk and queue its save; on failure it is still recording."""
+        meta = stopped.meta
+        rec = self._recorders[meta.dataset]
+        try:
+            future = rec.save_episode_async(
+                stopped.annotation,
+                render=_SaveRenderer(self.pool, _scene(meta.spec, rec.schema)),
+                context={"spec": dataclasses.asdict(meta.spec)},
+                first=stopped.frames,
+            )
+        finally:
+            self._stopping = False
         record = SaveRecord(meta.dataset, future)
         self.saves.append(record)
-        self.active = None
         return record
+
+    def end(self, stopped: StoppedEpisode) -> None:
+        """Drop the frames recorded after the stop (the control thread); the stored episode is saving."""
+        if self.active is stopped.meta:
+            self._recorders[stopped.meta.dataset].discard_episode()
+            self.active = None
 
     def discard(self) -> int:
         meta = self._require_active()
+        if self._stopping:
+            raise AppError(
+                "this episode is being stopped (its frames are being stored for saving); try again in a moment"
+            )
         n = self._recorders[meta.dataset].discard_episode()
         self.active = None
         return n

@@ -13,10 +13,10 @@ teleoperating, with the page open, until the save is done. It prints:
 
 ``--view shown`` (the default) lets headless Chromium draw the page's 3D view with its software
 WebGL on this machine's cores, as a browser without a GPU would. ``--view hidden`` hides the 3D view
-(``display: none``) once the page is live: the scene, camera images and GUI still stream to the
-page, but it no longer draws the 3D view (measured here: Chromium's GPU process still took ~80% of a
-core for the rest of the page). The page cannot be opened without WebGL at all (``--disable-3d-apis``):
-viser's GUI does not appear then.
+(``display: none``) once the page is live; the page still draws it (a Chrome trace shows each frame's
+``ReadPixels`` waiting ~0.3 s for SwiftShader), so Chromium takes ~0.9 core either way: it draws as
+often as it can, whatever the scene rate (30 or 15 Hz) or shadows. The page cannot be opened without
+WebGL at all (``--disable-3d-apis``): viser's GUI does not appear then.
 
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/studio_save.py [--record 60] [--size 224]
 [--view shown|hidden]``

@@ -28,6 +28,7 @@ import contextlib
 import multiprocessing
 import os
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -114,11 +115,22 @@ class RenderPool:
         if executor is not None:
             executor.shutdown(wait=False, cancel_futures=True)
 
-    def close(self) -> None:
+    def close(self, timeout: float = 10.0) -> None:
+        """Stop the workers; one that has not exited ``timeout`` s after being asked is killed (a
+        renderer holds nothing to flush). Seen in the test suite: CPython 3.11's executor sometimes
+        leaves idle workers waiting for a task after ``shutdown``, and its own join then never returns."""
         with self._lock:
             executor, self._executor = self._executor, None
-        if executor is not None:
-            executor.shutdown(wait=True, cancel_futures=True)
+        if executor is None:
+            return
+        processes = list((getattr(executor, "_processes", None) or {}).values())  # private, CPython 3.9-3.13
+        executor.shutdown(wait=False, cancel_futures=True)
+        deadline = time.monotonic() + timeout
+        for proc in processes:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join(1.0)
 
     def __enter__(self) -> RenderPool:
         return self

@@ -205,3 +205,19 @@ def test_the_camera_feed_slows_while_episodes_save():
     # A busy rate above the normal one never speeds the feed up; no busy test: never slowed.
     assert CameraFeed(Latest(), max_hz=5.0, busy=lambda: True, busy_hz=30.0).current_period() == pytest.approx(1 / 5)
     assert not CameraFeed(Latest()).slowed()
+
+
+def test_closing_the_pool_kills_a_worker_that_does_not_stop():
+    import time
+
+    from collection.render_pool import RenderPool
+
+    pool = RenderPool(1)
+    busy = pool._pool().submit(time.sleep, 120)  # a worker stuck in a task, as a hung renderer would be
+    deadline = time.monotonic() + 60
+    while not busy.running() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    workers = list(pool._executor._processes.values())
+    t0 = time.monotonic()
+    pool.close(timeout=1.0)
+    assert time.monotonic() - t0 < 10 and workers and not any(p.is_alive() for p in workers)

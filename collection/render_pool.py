@@ -29,7 +29,7 @@ import multiprocessing
 import os
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,12 +89,11 @@ class RenderPool:
         the first save; with ``scene`` they also build it and draw one frame. ``wait=False`` returns
         at once (a failure then shows on the first render; a broken pool is restarted on it)."""
         try:
-            pool = self._pool()
-            futures = [pool.submit(_warm, scene) for _ in range(self.workers)]
-        except concurrent.futures.process.BrokenProcessPool as e:
-            self._reset()
+            with self._restart_if_broken():
+                futures = [self._pool().submit(_warm, scene) for _ in range(self.workers)]
+        except CollectionError:
             if wait:
-                raise CollectionError(f"a render worker died ({e}); the pool restarts on the next save") from e
+                raise
             return
         if wait:
             for f in futures:
@@ -109,24 +108,33 @@ class RenderPool:
             raise CollectionError(f"physics states must be (N, P), got shape {states.shape}")
         return RenderStream(self, scene, states)
 
-    def _reset(self) -> None:
-        with self._lock:
-            executor, self._executor = self._executor, None
-        if executor is not None:
-            executor.shutdown(wait=False, cancel_futures=True)
+    @contextlib.contextmanager
+    def _restart_if_broken(self, cleanup: Callable[[], None] | None = None) -> Iterator[None]:
+        """A dead worker breaks the whole pool, on submit as on result: reset it and say so."""
+        try:
+            yield
+        except concurrent.futures.process.BrokenProcessPool as e:
+            if cleanup is not None:
+                cleanup()
+            self._reset()
+            raise CollectionError(f"a render worker died ({e}); the pool restarts on the next save") from e
 
-    def close(self, timeout: float = 10.0) -> None:
-        """Stop the workers; one that has not exited ``timeout`` s after being asked is killed (a
-        renderer holds nothing to flush). Seen in the test suite: CPython 3.11's executor sometimes
-        leaves idle workers waiting for a task after ``shutdown``, and its own join then never returns."""
+    def _reset(self) -> list[multiprocessing.process.BaseProcess]:
+        """Drop the executor (the next submit starts a new one); returns its worker processes."""
         with self._lock:
             executor, self._executor = self._executor, None
         if executor is None:
-            return
+            return []
         processes = list((getattr(executor, "_processes", None) or {}).values())  # private, CPython 3.9-3.13
         executor.shutdown(wait=False, cancel_futures=True)
+        return processes
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Stop the workers; one that has not exited ``timeout`` s after being asked is killed (a
+        renderer holds nothing to flush). Seen once in the test suite: after ``shutdown`` CPython 3.11's
+        executor left idle workers waiting for a task, and its own join never returned."""
         deadline = time.monotonic() + timeout
-        for proc in processes:
+        for proc in self._reset():
             proc.join(max(0.0, deadline - time.monotonic()))
             if proc.is_alive():
                 proc.kill()
@@ -156,21 +164,11 @@ class RenderStream:
 
     def start(self) -> RenderStream:
         if not self._started:  # marked only once sent, so a failed start is tried again
-            with self._pool_errors():
+            with self.pool._restart_if_broken(self.close):
                 while len(self._inflight) < self.pool.workers * AHEAD and self._submit_next():
                     pass
             self._started = True
         return self
-
-    @contextlib.contextmanager
-    def _pool_errors(self):
-        """A dead worker breaks the whole pool, on submit as on result: reset it and say so."""
-        try:
-            yield
-        except concurrent.futures.process.BrokenProcessPool as e:
-            self.close()
-            self.pool._reset()
-            raise CollectionError(f"a render worker died ({e}); the pool restarts on the next save") from e
 
     def _submit_next(self) -> bool:
         start = next(self._starts, None)
@@ -188,7 +186,7 @@ class RenderStream:
         if not self._ready:
             if not self._inflight:
                 raise StopIteration
-            with self._pool_errors():
+            with self.pool._restart_if_broken(self.close):
                 chunk = self._inflight.popleft().result()
                 self._submit_next()
             self._ready.extend(chunk)

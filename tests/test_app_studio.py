@@ -214,6 +214,15 @@ def test_a_stop_that_cannot_store_the_episode_keeps_it_recording(recorded, monke
         record = studio.stop_recording(1, next_seed=False)
         assert record.future.result(timeout=120).num_frames == 4
         assert not studio.recording_status().recording
+        # Once stored, until the control thread ends it, a second stop (a double click) is refused.
+        studio.start_recording(1, dataset="store_fails")
+        studio.step(2)
+        stopped = studio.recording.take([], 0.0, False)
+        record = studio.recording.queue_save(stopped)
+        with pytest.raises(AppError, match="already being stopped"):
+            studio.recording.take([], 0.0, False)
+        studio.recording.end(stopped)
+        assert record.future.result(timeout=120).num_frames == 2 and not studio.recording_status().recording
     finally:
         studio.set_dataset_name(None)
         studio.release_control(1)

@@ -21,6 +21,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from app.errors import AppError
 from app.live import SAVE_NICE, EnvSpec, lower_once
 from collection.encoding import DEFAULT_CODEC
 from collection.render_pool import PooledRenderer, RenderPool, Scene
+
+if TYPE_CHECKING:
+    from collection.annotations import EpisodeAnnotation
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +53,7 @@ class StoppedEpisode:
     """Where the control thread stopped an episode that is not stored yet (:meth:`RecordingController.take`)."""
 
     meta: EpisodeMeta
-    annotation: object  # collection.annotations.EpisodeAnnotation
+    annotation: EpisodeAnnotation
     frames: int  # the episode ends after this many; the loop records on until it is stored
 
 
@@ -133,7 +137,7 @@ class RecordingController:
         self.active: EpisodeMeta | None = None
         self._started_at = 0.0
         self._frames = 0
-        self._stopping = False  # between take() and queue_save(): a second stop is refused
+        self._stopping = False  # from take() until end(): a second stop or a discard is refused
         self.saves: list[SaveRecord] = []
         self._last_dataset: str | None = None
         self.notices: list[str] = []
@@ -275,16 +279,10 @@ class RecordingController:
         self._recorders[self.active.dataset].add_frame(frame)
         self._frames += 1
 
-    def stop(self, rubric: list[dict], progress: float, success: bool) -> SaveRecord:
-        """Queue the episode for saving and return at once; the record's future yields a ``SavedEpisode``."""
-        stopped = self.take(rubric, progress, success)
-        record = self.queue_save(stopped)
-        self.end(stopped)
-        return record
-
     def take(self, rubric: list[dict], progress: float, success: bool) -> StoppedEpisode:
-        """Mark where the episode ends (the control thread: this costs no tick); it goes on recording
-        until :meth:`queue_save` (any thread) has stored it and :meth:`end` (the control thread) ends it."""
+        """Stopping, step 1 of 3 (the control thread: this costs no tick): mark where the episode ends.
+        It goes on recording until :meth:`queue_save` (any thread) has stored it and :meth:`end` (the
+        control thread) ends it; the save record's future then yields a ``SavedEpisode``."""
         from collection.annotations import EpisodeAnnotation, RubricMark
 
         meta = self._require_active()
@@ -317,8 +315,9 @@ class RecordingController:
                 context={"spec": dataclasses.asdict(meta.spec)},
                 first=stopped.frames,
             )
-        finally:
-            self._stopping = False
+        except BaseException:
+            self._stopping = False  # still recording: it can be stopped again
+            raise
         record = SaveRecord(meta.dataset, future)
         self.saves.append(record)
         return record
@@ -328,6 +327,7 @@ class RecordingController:
         if self.active is stopped.meta:
             self._recorders[stopped.meta.dataset].discard_episode()
             self.active = None
+        self._stopping = False
 
     def discard(self) -> int:
         meta = self._require_active()

@@ -181,8 +181,9 @@ class Studio:
 
         env.render = render_on_control_thread
 
-    def _reset_env(self, seed: int) -> None:
-        self.obs = self.env.reset(seed=seed)
+    def _reset_env(self, seed: int, prepared=None) -> None:
+        """On the control thread; ``prepared``: the seed's scene from :meth:`_prepare`."""
+        self.obs = self.env.reset(seed=seed, prepared=prepared)
         self.spec = replace(self.spec, seed=seed)
         self.frame = 0
         view = self.env.view
@@ -203,6 +204,12 @@ class Studio:
         self.epoch += 1
         self.cameras.retarget(self.epoch, self.spec)
         self._publish(np.zeros(26))
+
+    def _prepare(self, seed: int):
+        """``seed``'s new layout built on the calling thread (``sim.Env.prepare``), so the control
+        thread only swaps it in; None when the seed keeps the current layout (a reset is cheap then)."""
+        env = self.env
+        return None if seed == env.seed else env.prepare(seed)
 
     # -- the control tick (control thread) -----------------------------------------------------------
 
@@ -336,9 +343,11 @@ class Studio:
             )
         seed = self.spec.seed if seed is None else _check_seed(seed)
 
+        prepared = self._prepare(seed) if (robot, task) == (self.spec.robot, self.spec.task) else None
+
         def rebuild() -> None:
             if (robot, task) == (self.spec.robot, self.spec.task):
-                self._reset_env(seed)
+                self._reset_env(seed, prepared)
             else:
                 self._load(EnvSpec(robot, task, seed, self.config.fps, self.config.image_size))
 
@@ -474,7 +483,9 @@ class Studio:
         record.future.add_done_callback(lambda f: self._save_done(f, client_id))
         if next_seed:
             try:
-                self.loop.call(lambda: self._reset_env(self.spec.seed + 1))
+                seed = self.spec.seed + 1
+                prepared = self._prepare(seed)  # here, not on the control thread (which records no more)
+                self.loop.call(lambda: self._reset_env(seed, prepared))
             except Exception as exc:  # noqa: BLE001 - the episode is safe; say what did not happen
                 raise AppError(
                     f"the episode is being saved, but the next scene could not be laid out: {type(exc).__name__}: {exc}"

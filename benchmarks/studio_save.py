@@ -7,7 +7,9 @@ teleoperating, with the page open, until the save is done. It prints:
 
 - the save rate (frames/s) and how long a recorded minute takes to save;
 - the live loop's tick rate, its p99 tick time and its overruns while the save ran, with when each
-  came (seconds after the stop, which also lays out the next seed's scene);
+  came (seconds after the stop, which also lays out the next seed's scene), and, as this machine's
+  noise floor, its overruns while the episode was recorded (no save running) and the CPU time the
+  hypervisor stole during the save;
 - the bare-render rate of this machine measured in the same run (``record_speed.bare_render``: one
   process per core, stepping the sim and rendering the three cameras), and the ratio to it.
 
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import socket
 import sys
 import tempfile
@@ -98,6 +101,17 @@ def _overrun_times(loop, t0: float, done: threading.Event, out: list) -> threadi
     return thread
 
 
+def _steal_s() -> float:
+    """CPU time the hypervisor gave to other guests, all cores (``steal`` in /proc/stat): on a
+    shared VM a loop can overrun with nothing of ours running."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def run(args) -> dict:
     from playwright.sync_api import sync_playwright
     from record_speed import bare_render_parallel
@@ -126,15 +140,20 @@ def run(args) -> dict:
                 teleop = Teleop(studio, client_id)
                 teleop.start()
                 time.sleep(2.0)
+                rec_start, rec_overruns_at = studio.loop.stats(), []
+                t_rec, rec_done = time.monotonic(), threading.Event()
+                rec_watcher = _overrun_times(studio.loop, t_rec, rec_done, rec_overruns_at)
                 studio.start_recording(client_id)
                 time.sleep(args.record)
+                rec_done.set()
+                rec_watcher.join()
                 t_stop = time.monotonic()
-                before = studio.loop.stats()
+                before, steal0 = studio.loop.stats(), _steal_s()
                 saved_event, overruns_at = threading.Event(), []
                 watcher = _overrun_times(studio.loop, t_stop, saved_event, overruns_at)
                 record = studio.stop_recording(client_id)  # then the next seed's scene is laid out
                 saved = record.future.result(timeout=args.timeout)
-                save_s = time.monotonic() - t_stop
+                save_s, steal = time.monotonic() - t_stop, _steal_s() - steal0
                 saved_event.set()
                 watcher.join()
                 after = studio.loop.stats()
@@ -157,6 +176,11 @@ def run(args) -> dict:
         "loop_overruns_during_save": after.overruns - before.overruns,
         "loop_overruns_at_s": overruns_at,  # after the stop; the save took save_seconds
         "loop_p99_ms": round(after.p99_ms, 2),
+        # The same loop while recording, before the stop (no save running, the render pool warming
+        # up): how often this machine overruns it anyway.
+        "loop_overruns_while_recording": before.overruns - rec_start.overruns,
+        "loop_overruns_while_recording_at_s": rec_overruns_at,  # after start_recording
+        "cpu_steal_during_save_s": round(steal, 2),
     }
 
 

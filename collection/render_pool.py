@@ -26,6 +26,7 @@ import collections
 import concurrent.futures
 import contextlib
 import multiprocessing
+import multiprocessing.connection
 import os
 import threading
 import time
@@ -133,18 +134,37 @@ class RenderPool:
         """Stop the workers; one that has not exited ``timeout`` s after being asked is killed (a
         renderer holds nothing to flush). Seen once in the test suite: after ``shutdown`` CPython 3.11's
         executor left idle workers waiting for a task, and its own join never returned."""
-        deadline = time.monotonic() + timeout
-        for proc in self._reset():
-            proc.join(max(0.0, deadline - time.monotonic()))
-            if proc.is_alive():
-                proc.kill()
-                proc.join(1.0)
+        procs = self._reset()
+        stuck = running(procs, timeout)
+        for proc in stuck:
+            proc.kill()
+        running(stuck, 1.0)
 
     def __enter__(self) -> RenderPool:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def running(procs: list[multiprocessing.process.BaseProcess], timeout: float = 0.0) -> list:
+    """The processes still running once ``timeout`` s have passed (or all have exited). Asks each
+    process's sentinel, not ``is_alive()``: the executor's own thread may reap a child first, and
+    ``is_alive()`` then reports it alive for good (its ``waitpid`` fails with ECHILD)."""
+    sentinels = {}
+    for p in procs:
+        try:
+            sentinels[p.sentinel] = p
+        except ValueError:  # closed: it was joined, so it has exited
+            pass
+    deadline = time.monotonic() + timeout
+    while sentinels:
+        ready = multiprocessing.connection.wait(list(sentinels), max(0.0, deadline - time.monotonic()))
+        if not ready:
+            break
+        for s in ready:
+            sentinels.pop(s)
+    return list(sentinels.values())
 
 
 class RenderStream:

@@ -7,6 +7,8 @@ episode logged as states can be re-rendered later.
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 
@@ -44,6 +46,35 @@ def state_names() -> tuple[str, ...]:
 STATE_NAMES = state_names()
 
 
+@dataclasses.dataclass(frozen=True)
+class PreparedScene:
+    """One seed's scene, compiled and homed but not live yet (:meth:`Env.prepare`)."""
+
+    robot_name: str
+    task: str
+    seed: int
+    layout: Layout
+    robot: RobotInfo
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    view: SimView
+    controller: Controller
+
+
+def _home(model: mujoco.MjModel, data: mujoco.MjData, robot: RobotInfo) -> None:
+    """Arms at rest, servos holding that pose, base/lift/head at zero."""
+    mujoco.mj_resetData(model, data)
+    for arm in robot.arms.values():
+        for j, act, q in zip(arm.joints, arm.actuators, arm.home):
+            data.qpos[model.joint(j).qposadr[0]] = q
+            data.ctrl[model.actuator(act).id] = q
+        hi = arm.gripper_range[1]
+        for sign, j, act in zip((1, -1), arm.gripper_joints, arm.gripper_actuators):
+            data.qpos[model.joint(j).qposadr[0]] = sign * hi
+            data.ctrl[model.actuator(act).id] = sign * hi
+    mujoco.mj_forward(model, data)
+
+
 class Env:
     def __init__(
         self,
@@ -71,37 +102,42 @@ class Env:
     # -- construction ----------------------------------------------------------------------------
 
     def _build(self, seed: int) -> None:
-        old_digest = render_digest(self.model) if self._renderers else None
-        self.seed = int(seed)
-        self.layout: Layout = self.task.sample_layout(self.seed)
+        self._install(self.prepare(seed))
+
+    def prepare(self, seed: int) -> PreparedScene:
+        """Lay out and compile ``seed``'s scene, homed, without touching the live one: safe on another
+        thread while this env steps (what it reads, task and robot, never change), so ``reset(seed,
+        prepared)`` on the stepping thread costs only the swap. A new layout took 65-95 ms idle here,
+        and 130-270 ms while the studio saved: on its 30 Hz control thread, several lost ticks."""
+        seed = int(seed)
+        layout = self.task.sample_layout(seed)
         spec, robot = build_robot(self.robot_name)
-        self.robot: RobotInfo = robot
-        self.task.build(spec, self.layout)
+        self.task.build(spec, layout)
         try:
-            self.model = spec.compile()
+            model = spec.compile()
         except ValueError as e:
             raise SimError(f"task {self.task.name!r} built a scene MuJoCo rejects: {e}") from e
-        self.model.opt.timestep = 1.0 / (self.fps * self.substeps)
+        model.opt.timestep = 1.0 / (self.fps * self.substeps)
+        data = mujoco.MjData(model)
+        view = SimView(model, data, robot)
+        _home(model, data, robot)
+        controller = Controller(model, data, robot, self.fps, self.controller_config, view)
+        return PreparedScene(self.robot_name, self.task.name, seed, layout, robot, model, data, view, controller)
+
+    def _install(self, scene: PreparedScene) -> None:
+        if (scene.robot_name, scene.task) != (self.robot_name, self.task.name):
+            raise SimError(
+                f"a scene prepared for {scene.robot_name}/{scene.task} cannot replace {self.robot_name}/{self.task.name}"
+            )
+        old_digest = render_digest(self.model) if self._renderers else None
+        self.seed, self.layout, self.robot = scene.seed, scene.layout, scene.robot
+        self.model, self.data, self.view, self.controller = scene.model, scene.data, scene.view, scene.controller
         self._keep_renderers(old_digest)
-        self.data = mujoco.MjData(self.model)
-        self.view = SimView(self.model, self.data, self.robot)
-        self._home()
-        self.controller = Controller(self.model, self.data, self.robot, self.fps, self.controller_config, self.view)
         self.joint_target_names = tuple(self.model.actuator(i).name for i in range(self.model.nu))
         self._start_episode()
 
     def _home(self) -> None:
-        """Arms at rest, servos holding that pose, base/lift/head at zero."""
-        mujoco.mj_resetData(self.model, self.data)
-        for arm in self.robot.arms.values():
-            for j, act, q in zip(arm.joints, arm.actuators, arm.home):
-                self.data.qpos[self.model.joint(j).qposadr[0]] = q
-                self.data.ctrl[self.model.actuator(act).id] = q
-            lo, hi = arm.gripper_range
-            for sign, j, act in zip((1, -1), arm.gripper_joints, arm.gripper_actuators):
-                self.data.qpos[self.model.joint(j).qposadr[0]] = sign * hi
-                self.data.ctrl[self.model.actuator(act).id] = sign * hi
-        mujoco.mj_forward(self.model, self.data)
+        _home(self.model, self.data, self.robot)
 
     def _start_episode(self) -> None:
         self.frame = 0
@@ -111,9 +147,14 @@ class Env:
 
     # -- episode ---------------------------------------------------------------------------------
 
-    def reset(self, seed: int | None = None) -> dict:
-        """Back to the start; a new ``seed`` samples (and builds) a new layout, ``None`` keeps it."""
-        if seed is not None and int(seed) != self.seed:
+    def reset(self, seed: int | None = None, prepared: PreparedScene | None = None) -> dict:
+        """Back to the start; a new ``seed`` samples (and builds) a new layout, ``None`` keeps it.
+        ``prepared``: that seed's scene from :meth:`prepare`, installed as it is (it is used once)."""
+        if prepared is not None:
+            if seed is not None and int(seed) != prepared.seed:
+                raise SimError(f"reset to seed {seed} was given the scene prepared for seed {prepared.seed}")
+            self._install(prepared)
+        elif seed is not None and int(seed) != self.seed:
             self._build(int(seed))
         else:
             self._home()

@@ -182,7 +182,12 @@ def test_no_render_breaks_a_reset_or_a_stop(tmp_path):
         t.start()
         t.join(30)
         assert out[cam].shape == (32, 48, 3) and out[cam].dtype == np.uint8 and out[cam].any()
+        prepared_on = []
+        prepare = s.env.prepare
+        s.env.prepare = lambda seed: prepared_on.append(threading.current_thread()) or prepare(seed)
         record = s.stop_recording(1)  # rebuilds the next seed's scene, freeing the renderer made above
+        # The new layout was compiled on this thread; the control thread only swapped it in.
+        assert prepared_on == [threading.current_thread()] and not s.loop.on_loop_thread()
         assert not s.recording_status().recording and s.spec.seed == 1
         assert record.future.result(timeout=120).num_frames >= 3
         s.loop.call(lambda: s.env.render(cam, 48, 32))
@@ -190,6 +195,38 @@ def test_no_render_breaks_a_reset_or_a_stop(tmp_path):
         assert s.spec.seed == 4 and not s.errors, s.errors
     finally:
         s.close()
+
+
+def test_saves_render_behind_the_loop_but_the_save_thread_keeps_its_priority(recorded, monkeypatch):
+    """The render processes run at SAVE_NICE; the save thread, which holds this process's GIL (and
+    whose nice value lerobot's encoder threads inherit), stays at the process's: lowered, it was
+    preempted holding the GIL and the control loop waited behind it (app.live.priority)."""
+    import os
+    import threading
+
+    from app.live import SAVE_NICE
+    from collection.render_pool import PooledRenderer
+
+    studio, _ = recorded
+    seen = []
+    render_many = PooledRenderer.render_many
+
+    def spy(self, states):
+        seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        return render_many(self, states)
+
+    monkeypatch.setattr(PooledRenderer, "render_many", spy)
+    studio.take_control(1)
+    try:
+        studio.start_recording(1, dataset="priorities")
+        studio.step(3)
+        studio.stop_recording(1, next_seed=False).future.result(timeout=120)
+    finally:
+        studio.release_control(1)
+    ours = os.getpriority(os.PRIO_PROCESS, 0)
+    workers = list(studio.recording.pool._executor._processes.values())
+    assert seen == [ours]
+    assert workers and all(os.getpriority(os.PRIO_PROCESS, p.pid) == min(19, ours + SAVE_NICE) for p in workers)
 
 
 def test_a_stop_that_cannot_store_the_episode_keeps_it_recording(recorded, monkeypatch):

@@ -210,7 +210,7 @@ def test_the_camera_feed_slows_while_episodes_save():
 def test_closing_the_pool_kills_a_worker_that_does_not_stop():
     import time
 
-    from collection.render_pool import RenderPool
+    from collection.render_pool import RenderPool, running
 
     pool = RenderPool(1)
     busy = pool._pool().submit(time.sleep, 120)  # a worker stuck in a task, as a hung renderer would be
@@ -220,4 +220,4 @@ def test_closing_the_pool_kills_a_worker_that_does_not_stop():
     workers = list(pool._executor._processes.values())
     t0 = time.monotonic()
     pool.close(timeout=1.0)
-    assert time.monotonic() - t0 < 10 and workers and not any(p.is_alive() for p in workers)
+    assert time.monotonic() - t0 < 10 and workers and not running(workers)

@@ -391,6 +391,40 @@ def test_reset_seed_rebuilds_layout_and_is_deterministic():
     env.close()
 
 
+def test_a_scene_prepared_on_another_thread_installs_as_a_reset_would():
+    """The studio lays out the next seed off its control thread (``prepare``) while that thread steps
+    the live scene, then swaps it in: the live scene is untouched until then, and the swapped-in one is
+    the reset's, state for state."""
+    import threading
+
+    env = make_env("aloha", "test_lift_box", seed=0, image_size=(48, 64))
+    env.step(np.zeros(A.ACTION_DIM))
+    out = {}
+    t = threading.Thread(target=lambda: out.update(scene=env.prepare(5)))
+    t.start()
+    while t.is_alive():
+        env.step(np.zeros(A.ACTION_DIM))  # the live scene keeps stepping meanwhile
+    t.join()
+    assert env.seed == 0 and env.layout.seed == 0 and env.frame >= 2
+    env.reset(seed=5, prepared=out["scene"])
+    fresh = make_env("aloha", "test_lift_box", seed=5, image_size=(48, 64))
+    assert env.seed == 5 and env.layout.seed == 5 and env.frame == 0 and env.rubric.events == []
+    np.testing.assert_array_equal(env.physics_state(), fresh.physics_state())
+    action = np.r_[[0.01, 0, 0], A.IDENTITY_ROT6D, 0.5, [0, 0.01, 0], A.IDENTITY_ROT6D, 0.5, np.zeros(6)]
+    for e in (env, fresh):
+        for _ in range(3):
+            e.step(action)
+    np.testing.assert_array_equal(env.physics_state(), fresh.physics_state())
+    with pytest.raises(SimError, match="seed 7 was given the scene prepared for seed 6"):
+        env.reset(seed=7, prepared=env.prepare(6))
+    other = make_env("aloha", "switch_pressing", seed=0, image_size=(48, 64))
+    with pytest.raises(SimError, match="cannot replace aloha/test_lift_box"):
+        env.reset(prepared=other.prepare(1))
+    assert env.seed == 5
+    for e in (env, fresh, other):
+        e.close()
+
+
 def test_physics_state_round_trip(env):
     env.reset()
     env.step(np.r_[[0.01, 0, 0], A.IDENTITY_ROT6D, 0.5, [0, 0.01, 0], A.IDENTITY_ROT6D, 0.5, np.zeros(6)])

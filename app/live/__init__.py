@@ -5,12 +5,13 @@ The control thread (:class:`SimLoop`) ticks the env; the operator lock and conne
 each tick is published as a :class:`TickSnapshot` through a :class:`Latest` mailbox to the scene
 mirror (:class:`SceneMirror`, MuJoCo into viser) and the camera streaming thread
 (:class:`CameraFeed`, rendering on its own :class:`~app.live.render_twin.RenderTwin`); background
-threads lower their priority (:mod:`~app.live.priority`) so the control loop wins the CPU.
+threads and the save's render processes lower their priority (:mod:`~app.live.priority`) so the
+control loop wins the CPU.
 """
 
 from app.live.camera_feed import CameraFeed
 from app.live.latest import Latest
-from app.live.priority import SAVE_NICE, favour_interactive_threads, lower_once
+from app.live.priority import SAVE_NICE, favour_interactive_threads
 from app.live.render_twin import EnvSpec, make_env
 from app.live.scene_mirror import SceneMirror
 from app.live.session import ClientRegistry, OperatorLock
@@ -33,7 +34,6 @@ __all__ = [
     "TickSnapshot",
     "favour_interactive_threads",
     "hold_target",
-    "lower_once",
     "make_env",
     "mat_to_quat",
     "quat_to_mat",

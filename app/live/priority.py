@@ -1,8 +1,16 @@
 """Thread priorities: the control loop must win the CPU over panels and background saves.
 
-Linux keeps a nice value per thread, so background threads lower their own priority; the control
-thread stays at the process's. A smaller GIL switch interval lets the control thread take the
-interpreter back quickly from a busy background thread.
+Linux keeps a nice value per thread, so background threads can lower their own priority; the
+control thread stays at the process's. A smaller GIL switch interval lets the control thread take
+the interpreter back quickly from a busy background thread.
+
+Only work that holds no GIL of ours goes far behind: the save's render processes (``SAVE_NICE``).
+The save thread itself, and lerobot's encoder threads it starts (they inherit its nice value), run
+Python under this process's GIL; at nice 15 such a thread is preempted while holding it whenever a
+browser or the renderers want the core, and the control thread then waits for the GIL behind it
+(priority inversion). Lowering that thread cost the loop overruns: 6, 5 and 9 per save against 4,
+3 and 3 at nice 0, in alternating runs of ``benchmarks/studio_save.py --record 30`` (p99 tick
+35-42 ms against 25-40 ms), with no clear change in save rate (17-20 frames/s both).
 """
 
 from __future__ import annotations
@@ -12,7 +20,7 @@ import sys
 import threading
 
 CAMERA_NICE = 5  # live panels: behind the control loop
-SAVE_NICE = 15  # rendering + encoding saved episodes: behind everything interactive
+SAVE_NICE = 15  # the save's render processes: behind everything interactive
 SWITCH_INTERVAL_S = 0.001  # CPython's default is 5 ms
 
 
@@ -26,17 +34,6 @@ def lower_current_thread(nice: int) -> None:
         os.setpriority(os.PRIO_PROCESS, tid, min(19, current + nice))
     except OSError:
         pass
-
-
-_lowered: set[int] = set()
-
-
-def lower_once(nice: int) -> None:
-    """:func:`lower_current_thread`, once per thread (for callbacks that run on someone else's thread)."""
-    tid = threading.get_native_id()
-    if tid not in _lowered:
-        _lowered.add(tid)
-        lower_current_thread(nice)
 
 
 def favour_interactive_threads() -> None:

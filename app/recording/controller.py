@@ -23,10 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from app.errors import AppError
-from app.live import SAVE_NICE, EnvSpec, lower_once
+from app.live import SAVE_NICE, EnvSpec
 from collection.encoding import DEFAULT_CODEC
 from collection.render_pool import PooledRenderer, RenderPool, Scene
 
@@ -100,15 +98,6 @@ class RecordingStatus:
     notices: tuple[str, ...] = ()  # e.g. pending episodes of an earlier run that could not be read
 
 
-class _SaveRenderer(PooledRenderer):
-    """Draws an episode's frames in the studio's render pool; the recorder's save thread that asks
-    (and the encoder threads it starts, which inherit its priority) drops behind teleop first."""
-
-    def render_many(self, states: np.ndarray):
-        lower_once(SAVE_NICE)
-        return super().render_many(states)
-
-
 def _scene(spec: EnvSpec, schema) -> Scene:
     return Scene(spec.robot, spec.task, spec.seed, tuple(schema.image_size), spec.fps, tuple(schema.cameras))
 
@@ -167,7 +156,7 @@ class RecordingController:
 
             def render_pending(pending):
                 spec = _spec_of(pending)
-                return None if spec is None else _SaveRenderer(self.pool, _scene(spec, schema))
+                return None if spec is None else PooledRenderer(self.pool, _scene(spec, schema))
 
             rec = Recorder.open(
                 self.data_dir,
@@ -311,7 +300,7 @@ class RecordingController:
         try:
             future = rec.save_episode_async(
                 stopped.annotation,
-                render=_SaveRenderer(self.pool, _scene(meta.spec, rec.schema)),
+                render=PooledRenderer(self.pool, _scene(meta.spec, rec.schema)),
                 context={"spec": dataclasses.asdict(meta.spec)},
                 first=stopped.frames,
             )

@@ -442,6 +442,9 @@ class Studio:
         self.lock.require(client_id)
         self.set_dataset_name(dataset)
         name = self.current_dataset()
+        # Opening the dataset here, not on the control thread: the first one of a session imports
+        # lerobot and took ~5 s, a frozen live scene (later ones ~10 ms). begin() finds it cached.
+        self.recording.recorder(name, self.schema())
 
         def begin() -> None:
             self._reset_env(self.spec.seed)  # frame 0 is the seeded layout, so the seed reproduces it

@@ -14,14 +14,16 @@ import importlib
 import threading
 import traceback
 
-# What the Train / Rollouts / Ask tabs need. lerobot is not among them: the first recording imports it
-# (``import_heavy``, waiting at most for the one warm-up import in progress), as it did before the lock.
+# What the Train / Rollouts / Ask tabs need, then lerobot for the first recording: importing it took
+# ~5 s, and a Record that does it (on the caller's thread, ``import_heavy`` waiting for an import in
+# progress) gets a live scene that stutters meanwhile; imported here, that Record took ~40 ms.
 WARM_MODULES = (
     "plotly.graph_objects",
     "app.panels.ask",
     "app.panels.rollouts",
     "policy.config",
     "policy.inference.checkpoint_files",
+    "lerobot.datasets.lerobot_dataset",
 )
 _lock = threading.Lock()
 _import = importlib.import_module

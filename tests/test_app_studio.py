@@ -174,7 +174,12 @@ def test_no_render_breaks_a_reset_or_a_stop(tmp_path):
         assert s.loop.call(lambda: s.env.render(cam, 48, 32)).shape == (32, 48, 3)  # as a rollout does
         with pytest.raises(AppError, match="control thread"):  # from a GUI thread it is refused, clearly
             s.env.render(cam, 48, 32)
+        opened_on = []
+        recorder = s.recording.recorder
+        s.recording.recorder = lambda *a: opened_on.append(threading.current_thread()) or recorder(*a)
         s.start_recording(1)
+        # The dataset was opened (lerobot imported: seconds) on this thread, not the control thread.
+        assert opened_on[0] is threading.current_thread()
         _wait_for(lambda: s.recording_status().frames >= 3)
         # Ask's image, from a GUI-like thread while recording: the camera feed renders it.
         out = {}

@@ -138,7 +138,7 @@ class RecordingController:
         from app.warm import import_heavy
         from collection.recorder import Recorder
 
-        import_heavy("lerobot.datasets.lerobot_dataset")  # not beside the server's warm-up (app.warm)
+        import_heavy("lerobot.datasets.lerobot_dataset")  # never beside another heavy import (app.warm)
         with self._lock:
             rec = self._recorders.get(name)
             if rec is not None:

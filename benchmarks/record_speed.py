@@ -166,24 +166,29 @@ def bench_stages(task: str, size: int, frames: int, codecs: list[str]) -> dict:
     return out
 
 
+def save_rolled(rec: Recorder, pool, task: str, size: int, rolled: list):
+    """Save ``rollout`` episodes (seed = position) whose images ``pool`` draws, as the studio's
+    background save does; yields each ``SavedEpisode``."""
+    from collection.render_pool import PooledRenderer, Scene
+
+    for seed, (_, eps, goal) in enumerate(rolled):
+        rec.start_episode(goal)
+        for f in eps:
+            rec.add_frame(f)
+        scene = Scene("aloha", task, seed, (size, size))
+        ann = EpisodeAnnotation(task, "aloha", "scripted", goal, seed=seed)
+        yield rec.save_episode(ann, render=PooledRenderer(pool, scene))
+
+
 def bench_save(task: str, size: int, frames: int, episodes: int, codec: str, workers: int, nice: int) -> list[float]:
     """frames/s of background saves drawn by a render pool (the studio's path), per episode."""
-    from collection.render_pool import PooledRenderer, RenderPool, Scene
+    from collection.render_pool import RenderPool, Scene
 
     rolled = [rollout(task, size, frames, seed) for seed in range(episodes + 1)]
-    rates = []
     with tempfile.TemporaryDirectory() as tmp, RenderPool(workers, nice=nice) as pool:
         pool.warm_up(Scene("aloha", task, 0, (size, size)))
         with Recorder(Path(tmp) / "ds", rolled[0][0], vcodec=codec) as rec:
-            for seed, (_, eps, goal) in enumerate(rolled):
-                rec.start_episode(goal)
-                for f in eps:
-                    rec.add_frame(f)
-                scene = Scene("aloha", task, seed, (size, size))
-                saved = rec.save_episode(
-                    EpisodeAnnotation(task, "aloha", "scripted", goal, seed=seed), render=PooledRenderer(pool, scene)
-                )
-                rates.append(frames / saved.seconds)
+            rates = [frames / saved.seconds for saved in save_rolled(rec, pool, task, size, rolled)]
     return rates[1:]  # the first pays for lerobot's start-up
 
 

@@ -10,11 +10,13 @@ the studio's control thread does, in three phases of the same run:
 3. ``save in a child``: the same save in a spawned process of its own.
 
 It prints, per phase, the loop's tick p50 / p99 / max, its overruns (ticks that started more than a
-period late) and the save's frames/s. Phase 3 minus phase 2 is what moving the save's Python out of
-the studio process would buy; CPU load alone from other processes at nice 15 barely delays a
-thread (a 1 ms sleep: p50 1.08 ms against 1.10 idle), while three CPU-bound threads sharing its GIL
-delay it to p50 2.4 ms, p99 13.6 ms, max 26-32 ms, whatever ``sys.setswitchinterval`` (5 ms to
-50 us).
+period late) and the save's frames/s. Phase 3 against phase 2 is what moving the save's Python out
+of the studio process would buy: in phase 3 the save still takes the same cores (its render
+processes at nice 15 included), but no longer this process's GIL.
+
+Measured here (2 cores, defaults): tick p99 4.0 ms idle, 16.9 ms with the save here (max 28.5),
+6.5 ms with it in a child (max 8.2); no overruns in any phase (this tick is lighter than the
+studio's, which also publishes the scene and serves the page).
 
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/save_gil.py [--frames 300]
 [--episodes 2] [--size 224] [--idle 10]``
@@ -49,6 +51,7 @@ class _Saver:
         from record_speed import rollout
 
         from app.live import SAVE_NICE
+        from collection import Recorder
         from collection.render_pool import RenderPool, Scene
 
         self.size = size
@@ -56,23 +59,14 @@ class _Saver:
         self.pool = RenderPool(nice=SAVE_NICE)
         self.pool.warm_up(Scene("aloha", TASK, 0, (size, size)))
         self.tmp = tempfile.TemporaryDirectory()
-        from collection import Recorder
-
         # Open, as the studio's is by the time a save runs (lerobot imported, the dataset created).
         self.rec = Recorder(Path(self.tmp.name) / "ds", self.rolled[0][0], vcodec="h264")
 
     def save(self) -> float:
-        from collection import EpisodeAnnotation
-        from collection.render_pool import PooledRenderer, Scene
+        from record_speed import save_rolled
 
-        n, t0 = 0, time.perf_counter()
-        for seed, (_, eps, goal) in enumerate(self.rolled):
-            self.rec.start_episode(goal)
-            for f in eps:
-                self.rec.add_frame(f)
-            scene = Scene("aloha", TASK, seed, (self.size, self.size))
-            ann = EpisodeAnnotation(TASK, "aloha", "scripted", goal, seed=seed)
-            n += self.rec.save_episode(ann, render=PooledRenderer(self.pool, scene)).num_frames
+        t0 = time.perf_counter()
+        n = sum(saved.num_frames for saved in save_rolled(self.rec, self.pool, TASK, self.size, self.rolled))
         return n / (time.perf_counter() - t0)
 
     def close(self) -> None:

@@ -176,8 +176,8 @@ def run(args) -> dict:
         "loop_overruns_during_save": after.overruns - before.overruns,
         "loop_overruns_at_s": overruns_at,  # after the stop; the save took save_seconds
         "loop_p99_ms": round(after.p99_ms, 2),
-        # The same loop while recording, before the stop (no save running, the render pool warming
-        # up): how often this machine overruns it anyway.
+        # The same loop while recording, before the stop (no save running; the render pool warms up,
+        # and a Record this early waits for the server's warm-up imports).
         "loop_overruns_while_recording": before.overruns - rec_start.overruns,
         "loop_overruns_while_recording_at_s": rec_overruns_at,  # after start_recording
         "cpu_steal_during_save_s": round(steal, 2),

@@ -345,7 +345,7 @@ class Recorder:
         source = self._store.write(episode.instruction, frames, annotation, context or {})
         if first is None:
             self._episode = None
-        else:
+        else:  # the caller records on into the episode in progress: this save gets a copy of its start
             episode = _Episode(episode.instruction)
             episode.frames = frames
         drawing = _Drawing(render, episode.frames)

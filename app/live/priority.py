@@ -9,8 +9,9 @@ The save thread itself, and lerobot's encoder threads it starts (they inherit it
 Python under this process's GIL; at nice 15 such a thread is preempted while holding it whenever a
 browser or the renderers want the core, and the control thread then waits for the GIL behind it
 (priority inversion). Lowering that thread cost the loop overruns: 6, 5 and 9 per save against 4,
-3 and 3 at nice 0, in alternating runs of ``benchmarks/studio_save.py --record 30`` (p99 tick
-35-42 ms against 25-40 ms), with no clear change in save rate (17-20 frames/s both).
+3 and 3 at nice 0, in alternating runs of ``benchmarks/studio_save.py --record 30`` through a
+wrapper that set the save thread's nice value (p99 tick 35-42 ms against 25-40 ms; 4 against 1
+in a 60 s pair), with no clear change in save rate.
 """
 
 from __future__ import annotations

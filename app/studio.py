@@ -202,7 +202,7 @@ class Studio:
         else:
             self.command = TeleopCommand(target, limits)
         self.epoch += 1
-        self.cameras.retarget(self.epoch, self.spec)
+        self.cameras.retarget(self.epoch, self.spec, prepared)
         self._publish(np.zeros(26))
 
     def _prepare(self, seed: int):
@@ -442,8 +442,9 @@ class Studio:
         self.lock.require(client_id)
         self.set_dataset_name(dataset)
         name = self.current_dataset()
-        # Opening the dataset here, not on the control thread: the first one of a session imports
-        # lerobot and took ~5 s, a frozen live scene (later ones ~10 ms). begin() finds it cached.
+        # Opening the dataset here, not on the control thread: the save process opens it (lerobot
+        # creates or loads it, and a first Record may wait for that process to start), while the
+        # live scene keeps running. begin() finds it cached.
         self.recording.recorder(name, self.schema())
 
         def begin() -> None:

@@ -14,9 +14,10 @@ import importlib
 import threading
 import traceback
 
-# What the Train / Rollouts / Ask tabs need, then lerobot for the first recording: importing it took
-# ~5 s, and a Record that does it (on the caller's thread, ``import_heavy`` waiting for an import in
-# progress) gets a live scene that stutters meanwhile; imported here, that Record took ~40 ms.
+# What the Train / Rollouts / Ask tabs need, then lerobot for the Data tab (it reads each dataset's
+# metadata and decodes episodes for review; recording itself imports lerobot only in the save
+# process, ``collection.save_process``). Importing lerobot takes ~5 s and stutters the live scene
+# while it runs: better at start-up than when the Data tab is first opened.
 WARM_MODULES = (
     "plotly.graph_objects",
     "app.panels.ask",

@@ -4,19 +4,19 @@ A 30 Hz ``SimLoop`` steps teleop-like targets (both arms on slow circles) on the
 the studio's control thread does, in three phases of the same run:
 
 1. ``idle``: nothing else runs;
-2. ``save here``: a recorder in this process saves ``--episodes`` pre-rolled episodes whose images
-   a render pool draws (the studio's background save today: lerobot's ``add_frame``, its streaming
-   encoder threads and statistics run under this process's GIL; the render processes at nice 15);
-3. ``save in a child``: the same save in a spawned process of its own.
+2. ``save here``: a ``collection.Recorder`` in this process saves ``--episodes`` pre-rolled
+   episodes whose images a render pool draws (the studio's background save before the save
+   process: lerobot's ``add_frame``, its streaming encoder threads and statistics ran under this
+   process's GIL; the render processes at nice 15);
+3. ``save process``: the studio's save today, ``collection.save_process``: the frames are recorded
+   here and handed over through the pending folder, and lerobot, the encoders and the render pool
+   run in the save process at nice 15.
 
-It prints, per phase, the loop's tick p50 / p99 / max, its overruns (ticks that started more than a
-period late) and the save's frames/s. Phase 3 against phase 2 is what moving the save's Python out
-of the studio process would buy: in phase 3 the save still takes the same cores (its render
-processes at nice 15 included), but no longer this process's GIL.
-
-Measured here (2 cores, defaults): tick p99 4.0 ms idle, 16.9 ms with the save here (max 28.5),
-6.5 ms with it in a child (max 8.2); no overruns in any phase (this tick is lighter than the
-studio's, which also publishes the scene and serves the page).
+Each saver first saves one 30-frame episode (lerobot's first-save costs), and the phases wait for
+nothing but the save. It prints, per phase, the loop's tick p50 / p99 / max, its overruns (ticks
+that started more than a period late) and the save's frames/s. Phase 3 against phase 2 is what
+moving the save's Python out of the studio process bought: the save takes the same cores, but no
+longer this process's GIL.
 
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/save_gil.py [--frames 300]
 [--episodes 2] [--size 224] [--idle 10]``
@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import multiprocessing
 import sys
 import tempfile
 import time
@@ -45,42 +44,55 @@ TASK = "color_block_sorting"
 
 
 class _Saver:
-    """Pre-rolled episodes and a warm render pool; ``save()`` saves them all, returns frames/s."""
+    """Pre-rolled episodes, saved here (``where="here"``) or by a save process (``"process"``), both
+    warm: ``save()`` saves them all and returns frames/s."""
 
-    def __init__(self, size: int, frames: int, episodes: int) -> None:
-        from record_speed import rollout
-
+    def __init__(self, rolled: list, size: int, where: str) -> None:
         from app.live import SAVE_NICE
         from collection import Recorder
         from collection.render_pool import RenderPool, Scene
+        from collection.save_process import SaveProcess
 
-        self.size = size
-        self.rolled = [rollout(TASK, size, frames, seed) for seed in range(episodes)]
-        self.pool = RenderPool(nice=SAVE_NICE)
-        self.pool.warm_up(Scene("aloha", TASK, 0, (size, size)))
+        self.rolled, self.size, self.where = rolled, size, where
         self.tmp = tempfile.TemporaryDirectory()
-        # Open, as the studio's is by the time a save runs (lerobot imported, the dataset created).
-        self.rec = Recorder(Path(self.tmp.name) / "ds", self.rolled[0][0], vcodec="h264")
+        root, schema = Path(self.tmp.name) / "ds", rolled[0][0]
+        if where == "here":
+            self.pool, self.proc = RenderPool(nice=SAVE_NICE), None
+            self.pool.warm_up(Scene("aloha", TASK, 0, (size, size)))
+            self.rec = Recorder(root, schema, vcodec="h264")
+        else:
+            self.pool, self.proc = None, SaveProcess(nice=SAVE_NICE)
+            self.rec = self.proc.open(root, schema, vcodec="h264")
+        _, eps, goal = rolled[0]
+        self._save_all([(schema, eps[:30], goal)])  # warm: lerobot's first save, the workers' scene
+
+    def _save_all(self, rolled: list) -> int:
+        from collection.annotations import EpisodeAnnotation
+        from collection.render_pool import PooledRenderer, Scene
+
+        futures = []
+        for seed, (_, eps, goal) in enumerate(rolled):
+            self.rec.start_episode(goal)
+            for f in eps:
+                self.rec.add_frame(f)
+            scene = Scene("aloha", TASK, seed, (self.size, self.size))
+            ann = EpisodeAnnotation(TASK, "aloha", "scripted", goal, seed=seed)
+            render = scene if self.proc is not None else PooledRenderer(self.pool, scene)
+            futures.append(self.rec.save_episode_async(ann, render))
+        return sum(f.result(timeout=1800).num_frames for f in futures)
 
     def save(self) -> float:
-        from record_speed import save_rolled
-
         t0 = time.perf_counter()
-        n = sum(saved.num_frames for saved in save_rolled(self.rec, self.pool, TASK, self.size, self.rolled))
+        n = self._save_all(self.rolled)
         return n / (time.perf_counter() - t0)
 
     def close(self) -> None:
-        self.rec.close()
-        self.pool.close()
+        if self.proc is not None:
+            self.proc.close()
+        else:
+            self.rec.close()
+            self.pool.close()
         self.tmp.cleanup()
-
-
-def _child(size: int, frames: int, episodes: int, ready, go, out) -> None:
-    saver = _Saver(size, frames, episodes)
-    ready.set()
-    go.wait()
-    out.put(saver.save())
-    saver.close()
 
 
 class _Teleop:
@@ -131,18 +143,14 @@ _errors: list[BaseException] = []  # from the control tick (the loop thread surv
 
 
 def run(args) -> dict:
+    from record_speed import rollout
+
     from app.live import SimLoop, favour_interactive_threads
 
     favour_interactive_threads()
-    ctx = multiprocessing.get_context("spawn")
-    ready, go, out = ctx.Event(), ctx.Event(), ctx.Queue()
-    # not a daemon: the child starts render processes of its own
-    child = ctx.Process(target=_child, args=(args.size, args.frames, args.episodes, ready, go, out))
-    child.start()
-    print("rolling out episodes and warming the render pools ...", flush=True)
-    saver = _Saver(args.size, args.frames, args.episodes)
-    if not ready.wait(600):
-        raise SystemExit(f"the child process did not get ready (exit code {child.exitcode})")
+    print("rolling out episodes and warming the savers ...", flush=True)
+    rolled = [rollout(TASK, args.size, args.frames, seed) for seed in range(args.episodes)]
+    savers = {where: _Saver(rolled, args.size, where) for where in ("here", "process")}
     teleop = _Teleop(args.size)
     loop = SimLoop(teleop.tick, fps=30, on_error=_errors.append)
     loop.start()
@@ -151,15 +159,13 @@ def run(args) -> dict:
         time.sleep(2.0)  # the loop settles
         print("phase idle ...", flush=True)
         results["idle"] = _measure(loop, teleop, lambda: time.sleep(args.idle))
-        print("phase save here ...", flush=True)
-        results["save here"] = _measure(loop, teleop, saver.save)
-        print("phase save in a child ...", flush=True)
-        go.set()
-        results["save in a child"] = _measure(loop, teleop, lambda: out.get(timeout=1800))
+        for where, saver in savers.items():
+            print(f"phase save {where} ...", flush=True)
+            results[f"save {where}"] = _measure(loop, teleop, saver.save)
     finally:
         loop.stop()
-        saver.close()
-        child.join(60)
+        for saver in savers.values():
+            saver.close()
     return results
 
 

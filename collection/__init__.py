@@ -18,6 +18,7 @@ from collection.pending import PENDING_DIR, PendingEpisode
 from collection.recorder import Recorder, SavedEpisode, SaveProgress
 from collection.render_pool import PooledRenderer, RenderPool, Scene
 from collection.replay import episode_physics_states
+from collection.save_process import RemoteRecorder, SaveProcess
 
 __all__ = [
     "PENDING_DIR",
@@ -30,9 +31,11 @@ __all__ = [
     "EpisodeAnnotation",
     "RecordedFrame",
     "Recorder",
+    "RemoteRecorder",
     "RenderPool",
     "RubricMark",
     "RubricOverride",
+    "SaveProcess",
     "SaveProgress",
     "SavedEpisode",
     "Scene",

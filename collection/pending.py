@@ -67,7 +67,8 @@ class PendingStore:
 
     def write(self, instruction: str, frames: list[RecordedFrame], annotation: EpisodeAnnotation, context: dict) -> str:
         """Store an episode durably; returns its name. Raises CollectionError if it cannot."""
-        name = f"{self._next:06d}"
+        number = self._free_number()
+        name = f"{number:06d}"
         arms = sorted({arm for f in frames for arm in f.ee_poses})
         record = {
             "version": VERSION,
@@ -86,8 +87,14 @@ class PendingStore:
         except (OSError, TypeError, ValueError) as e:
             (self.dir / f"{name}.npz").unlink(missing_ok=True)
             raise CollectionError(f"could not store the stopped episode in {self.dir}: {e}") from e
-        self._next += 1
+        self._next = number + 1
         return name
+
+    def _free_number(self) -> int:
+        """Past every number this store wrote and every one on disk: the studio writes here while
+        its save process (``collection.save_process``) saves and removes what it was handed."""
+        stems = [p.name.split(".")[0] for p in self.dir.iterdir()] if self.dir.is_dir() else []
+        return max([self._next - 1, *(int(s) for s in stems if s.isdigit())]) + 1
 
     def remove(self, name: str) -> None:
         """Forget an episode once its save is committed (the JSON first: it is the record)."""
@@ -110,7 +117,7 @@ class PendingStore:
             if not (self.dir / f"{name}.npz").exists() and not (self.dir / f"{name}.json").exists():
                 continue  # only .broken leftovers of earlier opens
             try:
-                found.append(self._entry(name, check))
+                found.append(self.entry(name, check))
             except CollectionError as e:
                 problems.append(self._set_aside(name, str(e)))
         return found, problems
@@ -119,7 +126,8 @@ class PendingStore:
         record = self._record(name)
         return [check(f) for f in _frames(self._arrays(name), record)]
 
-    def _entry(self, name: str, check: FrameCheck) -> PendingEpisode:
+    def entry(self, name: str, check: FrameCheck) -> PendingEpisode:
+        """The pending episode ``name``, read back whole (a CollectionError says what is wrong with it)."""
         record = self._record(name)
         frames = self.load_frames(name, check)  # the whole file must read back, not just its record
         try:

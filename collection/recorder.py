@@ -40,6 +40,7 @@ import logging
 import shutil
 import threading
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -49,6 +50,7 @@ import numpy as np
 from collection import journal
 from collection.annotations import ANNOTATIONS_PATH, LOCK_PATH, Annotations, EpisodeAnnotation
 from collection.encoding import DEFAULT_CODEC, check_codec, quiet_encoders, tune_lerobot_saving
+from collection.episode_buffer import EpisodeBuffer
 from collection.errors import CollectionError
 from collection.features import ACTION, CURRENT_KEYS, STATE, DatasetSchema, FeatureKeys, image_key, keys_of
 from collection.frame import RecordedFrame
@@ -56,7 +58,6 @@ from collection.mcap_writer import episode_mcap, write_episode_mcap
 from collection.names import safe_child
 from collection.pending import PENDING_DIR, PendingEpisode, PendingStore
 from collection.video_frames import annexb_frames, mcap_video_format
-from sim.action_space import ACTION_DIM
 
 INFO_PATH = "meta/info.json"
 MCAP_DIR = "mcap"
@@ -141,6 +142,7 @@ class Recorder:
         quiet_encoders()
         tune_lerobot_saving()
         self._store = PendingStore(self.root)
+        self._buffer = EpisodeBuffer(schema)
         try:
             self.recovered = self._recover()
             self._ds = self._open_lerobot()
@@ -154,9 +156,9 @@ class Recorder:
         self.pending_problems: tuple[str, ...] = tuple(problems)  # pending files moved aside on open
         self._waiting: list[PendingEpisode] = waiting  # on disk, not queued by this recorder
         self._saved = self._ds.meta.total_episodes
-        self._episode: _Episode | None = None
         self._worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="wall-save")
         self._pending: list[concurrent.futures.Future] = []
+        self._sources: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # queued save -> its source
         self._progress: dict[str, SaveProgress] = {}  # queued saves in queue order, by source
         self._progress_lock = threading.Lock()  # entries come and go on two threads
         self._drawings: dict[str, _Drawing] = {}  # queued saves' images to draw, by source
@@ -250,66 +252,24 @@ class Recorder:
 
     @property
     def recording(self) -> bool:
-        return self._episode is not None
+        return self._buffer.recording
 
     @property
     def num_frames(self) -> int:
-        return len(self._episode.frames) if self._episode else 0
+        return len(self._buffer.frames)
 
     def start_episode(self, instruction: str) -> None:
-        if self._episode is not None and self._episode.frames:
-            raise CollectionError(
-                f"an episode with {len(self._episode.frames)} frames is in progress; save or discard it first"
-            )
-        if not instruction:
-            raise CollectionError("an episode needs a non-empty instruction (the LeRobot task string)")
-        self._episode = _Episode(instruction)
+        self._buffer.start(instruction)
 
     def add_frame(self, frame: RecordedFrame) -> None:
-        if self._episode is None:
-            raise CollectionError("no episode in progress; call start_episode(instruction) first")
-        self._episode.frames.append(self._checked(frame))
+        self._buffer.add(frame)
 
     def discard_episode(self) -> int:
         """Drop the episode in progress; returns how many frames were dropped."""
-        n = self.num_frames
-        self._episode = None
-        return n
+        return self._buffer.discard()
 
     def _checked(self, f: RecordedFrame) -> RecordedFrame:
-        s = self.schema
-        want = {
-            "state": (f.state, len(s.state_names)),
-            "action": (f.action, ACTION_DIM),
-            "joint_targets": (f.joint_targets, len(s.joint_target_names)),
-            "physics_state": (f.physics_state, s.physics_state_dim),
-        }
-        for name, (value, n) in want.items():
-            if np.shape(value) != (n,):
-                raise CollectionError(f"frame {name} has shape {np.shape(value)}, expected ({n},)")
-        out = replace(
-            f,
-            state=np.asarray(f.state, np.float32),
-            action=np.asarray(f.action, np.float32),
-            joint_targets=np.asarray(f.joint_targets, np.float32),
-            physics_state=np.array(f.physics_state, np.float64),  # a copy: callers reuse buffers
-        )
-        if f.images is not None:
-            out.images = self._checked_images(f.images)
-        return out
-
-    def _checked_images(self, images: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        h, w = self.schema.image_size
-        if set(images) != set(self.schema.cameras):
-            raise CollectionError(
-                f"frame images are for cameras {sorted(images)}, expected {list(self.schema.cameras)}"
-            )
-        for cam, img in images.items():
-            if img.shape != (h, w, 3) or img.dtype != np.uint8:
-                raise CollectionError(
-                    f"camera {cam!r} image is {img.dtype}{list(img.shape)}, expected uint8[{h}, {w}, 3]"
-                )
-        return dict(images)
+        return self._buffer.check(f)
 
     # -- saving ----------------------------------------------------------------------------------
 
@@ -336,24 +296,30 @@ class Recorder:
         goes on adding frames while another thread stores these (~0.1 s a recorded minute), then
         discards it; if storing fails, the episode is still being recorded, with no frame missing.
         """
-        episode = self._episode
-        if episode is None or not episode.frames:
-            raise CollectionError("no frames recorded; nothing to save")
-        frames = episode.frames if first is None else episode.frames[:first]
-        if render is None and any(f.images is None for f in frames):
+        end = len(self._buffer.frames) if first is None else first
+        if render is None and any(f.images is None for f in self._buffer.frames[:end]):
             raise CollectionError("some frames have no images; pass render=... to draw them from physics state")
-        source = self._store.write(episode.instruction, frames, annotation, context or {})
-        if first is None:
-            self._episode = None
-        else:  # the caller records on into the episode in progress: this save gets a copy of its start
-            episode = _Episode(episode.instruction)
-            episode.frames = frames
+        source, instruction, frames = self._buffer.store(self._store, annotation, context or {}, first)
+        episode = _Episode(instruction)
+        episode.frames = frames
         drawing = _Drawing(render, episode.frames)
         with self._progress_lock:
             self._drawings[source] = drawing
         return self._submit(
             source, episode.instruction, len(episode.frames), self._save, episode, annotation, drawing, source
         )
+
+    def queue_stored(self, name: str, render: Renderer | None = None) -> concurrent.futures.Future[SavedEpisode]:
+        """Queue the save of pending episode ``name``, which another process wrote to this dataset's
+        pending folder (``collection.save_process``: the studio records, this process saves)."""
+        entry = self._store.entry(name, self._checked)
+        if entry.needs_render and render is None:
+            raise CollectionError(f"pending episode {name} has frames without images; pass render=... to draw them")
+        return self._submit(entry.name, entry.instruction, entry.num_frames, self._save_pending, entry, render)
+
+    def source_of(self, future: concurrent.futures.Future) -> str | None:
+        """The pending-episode name of a queued save (one of ``resumed``, or a ``save_episode_async`` result)."""
+        return self._sources.get(future)
 
     def pending(self) -> tuple[PendingEpisode, ...]:
         """Episodes an earlier process stopped that this recorder has not queued (they need a renderer)."""
@@ -398,6 +364,7 @@ class Recorder:
                     self.last_rate = rate
 
         future = self._worker.submit(run)
+        self._sources[future] = source
         self._pending = [f for f in self._pending if not f.done()] + [future]
         return future
 
@@ -547,7 +514,7 @@ class Recorder:
                 images = next(drawn) if drawn is not None else drawing.render(f.physics_state)
             except Exception as e:
                 raise CollectionError(f"rendering frame {k} from its physics state failed: {e!r}") from e
-            yield self._checked_images(images)
+            yield self._buffer.check_images(images)
 
     def _episode_files(self, index: int) -> list[str]:
         from lerobot.datasets.utils import DEFAULT_EPISODES_PATH
@@ -576,7 +543,7 @@ class Recorder:
             self.wait()
         finally:
             self._worker.shutdown(wait=True)
-            self._episode = None
+            self._buffer.discard()
             self._lock.close()
 
     def __enter__(self) -> Recorder:

@@ -244,7 +244,7 @@ def _init_worker(nice: int) -> None:
     from sim.env_defaults import configure_environment
 
     configure_environment(render_worker=True)  # a spawned process: an entry point of its own
-    _die_with_parent()
+    die_with_parent()
     if nice:
         try:
             os.nice(nice)
@@ -252,8 +252,11 @@ def _init_worker(nice: int) -> None:
             pass
 
 
-def _die_with_parent() -> None:
-    """Ask Linux to SIGKILL this worker when its parent dies (a kill -9 of the parent included)."""
+def die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when its parent dies (a kill -9 of the parent included).
+
+    Linux sends it when the *thread* that spawned this process ends, so spawn such a process from
+    a thread that lives as long as it should (``collection.save_process`` does)."""
     try:
         import ctypes
         import signal

@@ -7,6 +7,7 @@ episode logged as states can be re-rendered later.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import mujoco
@@ -123,6 +124,19 @@ class Env:
         _home(model, data, robot)
         controller = Controller(model, data, robot, self.fps, self.controller_config, view)
         return PreparedScene(self.robot_name, self.task.name, seed, layout, robot, model, data, view, controller)
+
+    def copy_scene(self, scene: PreparedScene) -> PreparedScene:
+        """``scene`` (prepared by an env of this robot and task, maybe installed and stepping there)
+        on a copy of its model, homed: what a render twin installs to follow that env to a new
+        layout. No layout or compile in Python: ~10 ms where ``prepare`` takes 65-95, on a thread
+        that shares the studio's GIL with its control loop. Stepping env's model is only read."""
+        model = copy.copy(scene.model)  # mj_copyModel: mj_step never writes the model
+        model.opt.timestep = 1.0 / (self.fps * self.substeps)
+        data = mujoco.MjData(model)
+        _home(model, data, scene.robot)
+        view = SimView(model, data, scene.robot)
+        controller = Controller(model, data, scene.robot, self.fps, self.controller_config, view)
+        return dataclasses.replace(scene, model=model, data=data, view=view, controller=controller)
 
     def _install(self, scene: PreparedScene) -> None:
         if (scene.robot_name, scene.task) != (self.robot_name, self.task.name):

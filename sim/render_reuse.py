@@ -5,8 +5,11 @@ model: a new one uploads every mesh and texture again, 0.3-0.6 s on a CPU. A ren
 saves episode after episode pays that per episode and per worker, which at 64² costs more than
 drawing a short episode. The render context (``MjrContext``) holds only what the model's meshes,
 textures, height fields, materials, plane geoms and visual settings put in it; when those are the
-same, it draws the new model exactly as a fresh context would (tested pixel for pixel), and only the
-``MjvScene``, which is sized by the model's geoms, is remade.
+same, it draws the new model exactly as a fresh context would (tested pixel for pixel). The
+``MjvScene`` is kept too: it is sized by the renderer's ``maxgeom`` and, beyond that, only by the
+model's skins and flexes, which a model that gets a digest has none of. Making a new one took
+~37 ms that held the GIL (the studio's camera feed rebinds at every new layout, and the control
+thread waited behind it).
 """
 
 from __future__ import annotations
@@ -42,8 +45,8 @@ def render_digest(model: mujoco.MjModel) -> bytes | None:
 
 def rebind(renderer: mujoco.Renderer, model: mujoco.MjModel) -> None:
     """Point ``renderer`` at ``model`` (same ``render_digest``), keeping its GL and render contexts."""
-    # mujoco.Renderer has no public way to change its model; these two attributes are all that
-    # update_scene and render read from it.
-    maxgeom = renderer._scene.maxgeom
+    # mujoco.Renderer has no public way to change its model; this attribute and its scene are all
+    # that update_scene and render read from it.
+    if model.nskin or model.nflex:  # render_digest gives such a model none: never rebound
+        raise ValueError("a model with skins or flexes needs a new renderer")
     renderer._model = model
-    renderer._scene = mujoco.MjvScene(model=model, maxgeom=maxgeom)

@@ -108,10 +108,10 @@ def test_recording_controls(recorded):
         with pytest.raises(AppError, match="not recording"):
             studio.stop_recording(1)
         assert not studio.recording.saving() and not studio.cameras.slowed()  # both saves are done
-        studio.recording.pool.close()
+        studio.recording.saver.close()
         studio.start_recording(1)
-        # The workers start (and build the scene) while the operator records, not when the save begins.
-        assert studio.recording.pool._executor is not None
+        # A closed (or dead) save process starts again with the next Record, its datasets reopened.
+        assert studio.recording.saver.alive
         studio.step(4)
         with pytest.raises(AppError, match="already recording"):
             studio.start_recording(1)
@@ -202,36 +202,43 @@ def test_no_render_breaks_a_reset_or_a_stop(tmp_path):
         s.close()
 
 
-def test_saves_render_behind_the_loop_but_the_save_thread_keeps_its_priority(recorded, monkeypatch):
-    """The render processes run at SAVE_NICE; the save thread, which holds this process's GIL (and
-    whose nice value lerobot's encoder threads inherit), stays at the process's: lowered, it was
-    preempted holding the GIL and the control loop waited behind it (app.live.priority)."""
+def _children(pid: int) -> list[int]:
+    from pathlib import Path
+
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:  # the field after the state is the parent's pid
+            out.append(int(stat.parent.name))
+    return out
+
+
+def test_saves_run_in_a_low_priority_process_of_their_own(recorded, monkeypatch):
+    """lerobot's writer, its encoders and the render workers run in the save process, at SAVE_NICE;
+    the studio's process never opens a lerobot recorder: that Python held this process's GIL and the
+    control loop overran behind it (collection.save_process)."""
     import os
-    import threading
 
     from app.live import SAVE_NICE
-    from collection.render_pool import PooledRenderer
+    from collection.recorder import Recorder
 
     studio, _ = recorded
-    seen = []
-    render_many = PooledRenderer.render_many
-
-    def spy(self, states):
-        seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
-        return render_many(self, states)
-
-    monkeypatch.setattr(PooledRenderer, "render_many", spy)
+    monkeypatch.setattr(Recorder, "__init__", lambda *a, **k: pytest.fail("a Recorder opened in the studio"))
     studio.take_control(1)
     try:
         studio.start_recording(1, dataset="priorities")
         studio.step(3)
-        studio.stop_recording(1, next_seed=False).future.result(timeout=120)
+        assert studio.stop_recording(1, next_seed=False).future.result(timeout=120).num_frames == 3
     finally:
         studio.release_control(1)
-    ours = os.getpriority(os.PRIO_PROCESS, 0)
-    workers = list(studio.recording.pool._executor._processes.values())
-    assert seen == [ours]
-    assert workers and all(os.getpriority(os.PRIO_PROCESS, p.pid) == min(19, ours + SAVE_NICE) for p in workers)
+    saver = studio.recording.saver
+    low = min(19, os.getpriority(os.PRIO_PROCESS, 0) + SAVE_NICE)
+    workers = _children(saver.pid)
+    assert saver.pid != os.getpid() and os.getpriority(os.PRIO_PROCESS, saver.pid) == low
+    assert workers and all(os.getpriority(os.PRIO_PROCESS, w) == low for w in workers)
 
 
 def test_a_stop_that_cannot_store_the_episode_keeps_it_recording(recorded, monkeypatch):
@@ -453,23 +460,24 @@ def test_kill_mid_recording_loses_only_that_episode(tmp_path):
 
 
 _KILLED_WITH_SAVES_QUEUED = """
-import os, sys, time
+import os, signal, sys
 from pathlib import Path
-from collection.render_pool import RenderPool
 from app.studio import Studio, StudioConfig
-RenderPool.render_many = lambda *a, **k: time.sleep(600)  # saving cannot finish before the kill
 s = Studio(StudioConfig(data_dir=Path(sys.argv[1]), image_size=(32, 48), vcodec="h264", threads=False))
 s.connect(1); s.take_control(1)
+s.start_recording(1)  # opens the dataset in the save process
+os.kill(s.recording.saver.pid, signal.SIGSTOP)  # frozen there: no save can finish before the kill
+print(s.recording.saver.pid, flush=True)
 for n in (4, 6):
-    s.start_recording(1); s.step(n); s.stop_recording(1)
-time.sleep(1)  # the first save is rendering, the second waits in the queue
-os.kill(os.getpid(), 9)
+    s.step(n); s.stop_recording(1); s.start_recording(1)
+os.kill(os.getpid(), 9)  # the save process and its renderers die with the studio
 """
 
 
 def test_kill_with_stopped_episodes_queued_saves_them_next_time(tmp_path):
     import subprocess
     import sys
+    from pathlib import Path
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -479,6 +487,8 @@ def test_kill_with_stopped_episodes_queued_saves_them_next_time(tmp_path):
         [sys.executable, "-c", _KILLED_WITH_SAVES_QUEUED, str(tmp_path)], capture_output=True, timeout=240
     )
     assert proc.returncode == -9, proc.stderr.decode()[-2000:]
+    saver = Path(f"/proc/{int(proc.stdout.split()[-1])}")
+    _wait_for(lambda: not saver.exists() or "Z" in (saver / "stat").read_text().rsplit(")", 1)[1][:3])
     s = Studio(StudioConfig(data_dir=tmp_path, **SMALL))
     try:
         s.connect(1)

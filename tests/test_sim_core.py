@@ -459,8 +459,10 @@ def test_new_layout_renders_as_a_fresh_env(task, kept):
     for h, w in sizes:
         env.render("head", width=w, height=h)
     before = dict(env._renderers)
+    scenes = {k: r._scene for k, r in before.items()}  # kept too: a new one held the GIL ~37 ms
     env.reset(seed=1)
     assert all(env._renderers.get(k) is r for k, r in before.items()) is kept
+    assert all(getattr(env._renderers.get(k), "_scene", None) is s for k, s in scenes.items()) is kept
     fresh = make_env("aloha", task, seed=1, image_size=(24, 32))
     for (h, w), cam in zip(sizes * 2, env.robot.cameras, strict=False):
         np.testing.assert_array_equal(env.render(cam, w, h), fresh.render(cam, w, h), err_msg=f"{cam} at {h}x{w}")
@@ -501,3 +503,27 @@ def test_closed_env_frees_its_model():
     del env
     gc.collect()
     assert model() is None
+
+
+def test_a_copied_scene_draws_the_live_one_and_shares_nothing_with_it():
+    """A render twin follows the live env to a new layout on a copy of its prepared scene (no second
+    layout and compile on a thread that shares the control loop's GIL)."""
+    live = make_env("aloha", "switch_pressing", seed=0, image_size=(24, 32))
+    twin = make_env("aloha", "switch_pressing", seed=0, image_size=(24, 32))
+    twin.render("head")  # a renderer to keep across the new layout
+    prepared = live.prepare(1)
+    live.reset(seed=1, prepared=prepared)
+    twin.reset(seed=1, prepared=twin.copy_scene(prepared))
+    assert twin.seed == 1 and twin.model is not live.model and twin.data is not live.data
+    for _ in range(3):
+        live.step(np.zeros(26))
+    before = live.physics_state()
+    fresh = make_env("aloha", "switch_pressing", seed=1, image_size=(24, 32))
+    for env in (twin, fresh):
+        env.set_physics_state(before)
+    for cam in live.robot.cameras:
+        np.testing.assert_array_equal(twin.render(cam), fresh.render(cam), err_msg=cam)
+    twin.step(np.zeros(26))
+    np.testing.assert_array_equal(live.physics_state(), before)  # stepping the copy moved nothing live
+    for env in (live, twin, fresh):
+        env.close()

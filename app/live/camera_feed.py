@@ -52,7 +52,7 @@ class CameraFeed:
         self.meter = RateMeter(window=100)
         self._on_error = on_error
         self._twin: RenderTwin | None = None
-        self._want: tuple[int, EnvSpec] | None = None  # (epoch, spec) the twin should match
+        self._want: tuple | None = None  # (epoch, spec, prepared scene or None) the twin should match
         self._twin_epoch = -1
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -66,9 +66,11 @@ class CameraFeed:
     def current_period(self) -> float:
         return self.busy_period if self.slowed() else self.period
 
-    def retarget(self, epoch: int, spec: EnvSpec) -> None:
-        """The live env changed (new robot/task/seed); the feed thread rebuilds its twin lazily."""
-        self._want = (epoch, spec)
+    def retarget(self, epoch: int, spec: EnvSpec, scene=None) -> None:
+        """The live env changed (new robot/task/seed); the feed thread rebuilds its twin lazily, from
+        a copy of ``scene`` (the live env's new ``sim.PreparedScene``) when given: the twin shares
+        this process's GIL with the control loop, and building a layout holds it for ~70 ms."""
+        self._want = (epoch, spec, scene)
 
     def start(self) -> None:
         if self._thread is not None:
@@ -135,9 +137,9 @@ class CameraFeed:
         want = self._want
         if want is None or want[0] == self._twin_epoch:
             return
-        epoch, spec = want
+        epoch, spec, scene = want
         if self._twin is not None and self._twin.spec.robot == spec.robot and self._twin.spec.task == spec.task:
-            self._twin.reseed(spec.seed)
+            self._twin.reseed(spec.seed, scene)
         else:
             if self._twin is not None:
                 self._twin.close()

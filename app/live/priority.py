@@ -4,14 +4,13 @@ Linux keeps a nice value per thread, so background threads can lower their own p
 control thread stays at the process's. A smaller GIL switch interval lets the control thread take
 the interpreter back quickly from a busy background thread.
 
-Only work that holds no GIL of ours goes far behind: the save's render processes (``SAVE_NICE``).
-The save thread itself, and lerobot's encoder threads it starts (they inherit its nice value), run
-Python under this process's GIL; at nice 15 such a thread is preempted while holding it whenever a
-browser or the renderers want the core, and the control thread then waits for the GIL behind it
-(priority inversion). Lowering that thread cost the loop overruns: 6, 5 and 9 per save against 4,
-3 and 3 at nice 0, in alternating runs of ``benchmarks/studio_save.py --record 30`` through a
-wrapper that set the save thread's nice value (p99 tick 35-42 ms against 25-40 ms; 4 against 1
-in a 60 s pair), with no clear change in save rate.
+Only work that holds no GIL of ours goes far behind: the save process (``collection.save_process``:
+lerobot's writer, its encoder threads, the MCAP files) and the render processes it starts run at
+``SAVE_NICE``. Across processes a low priority costs the loop nothing; it did within this one. When
+the save ran on a thread here, lowering that thread (and lerobot's encoder threads, which inherit
+its nice value) got it preempted while it held this process's GIL, and the control thread then
+waited behind it (priority inversion): 6, 5 and 9 overruns per save against 4, 3 and 3 at nice 0,
+in alternating runs of ``benchmarks/studio_save.py --record 30``.
 """
 
 from __future__ import annotations

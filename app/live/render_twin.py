@@ -38,10 +38,12 @@ class RenderTwin:
         self.env.reset(seed=spec.seed)
         self.cameras: tuple[str, ...] = tuple(self.env.robot.cameras)
 
-    def reseed(self, seed: int) -> None:
-        """Rebuild the layout of ``seed`` (object placement may change the model)."""
+    def reseed(self, seed: int, scene=None) -> None:
+        """Move to the layout of ``seed`` (object placement may change the model): a copy of
+        ``scene``, the live env's ``sim.PreparedScene`` of that seed, when given, else built here."""
         if seed != self.spec.seed:
-            self.env.reset(seed=seed)  # may rebuild the model
+            prepared = self.env.copy_scene(scene) if scene is not None and scene.seed == seed else None
+            self.env.reset(seed=seed, prepared=prepared)  # may rebuild the model
             self.spec = EnvSpec(self.spec.robot, self.spec.task, seed, self.spec.fps, self.spec.image_size)
 
     def render(

@@ -1,15 +1,16 @@
-"""Episode recording for the studio: one ``collection.Recorder`` per dataset, saves in the background.
+"""Episode recording for the studio: one dataset open per name, saved in the background elsewhere.
 
-The control thread only appends small frames (state, action, full physics state); camera images are
-drawn later from each frame's physics state, in a pool of render processes (``collection.render_pool``,
-one per core, at a low priority) fed by the recorder's save thread. So a save — rendering, video
-encoding, MCAP — never costs the control loop a tick, uses the cores the live loop leaves idle, and
-the next episode can start while the previous one is still being written.
+The control thread only appends small frames (state, action, full physics state) to the dataset's
+``collection.save_process.RemoteRecorder``. Everything else happens in the studio's save process
+(``collection.save_process``), at a low priority: lerobot's writer and video encoders, the MCAP
+files, and the render processes (one per core) that draw each frame's camera images from its
+physics state. So a save never holds this process's GIL or costs the control loop a tick, uses the
+cores the live loop leaves idle, and the next episode can start while the previous one is written.
 
 A stopped episode is on disk (``collection.pending``) before ``stop`` returns, with its ``EnvSpec``
-as context. When a studio starts, every dataset under its data folder that holds such episodes is
-opened and they are saved, in hand-over order, before anything new is recorded into that dataset.
-``pending_saves()`` lists each queued save with its progress and ETA for the Data tab.
+and render ``Scene`` as context. When a studio starts, every dataset under its data folder that
+holds such episodes is opened and they are saved, in hand-over order, before anything new is
+recorded into that dataset. ``pending_saves()`` lists each queued save with its progress and ETA.
 """
 
 from __future__ import annotations
@@ -26,7 +27,9 @@ from typing import TYPE_CHECKING
 from app.errors import AppError
 from app.live import SAVE_NICE, EnvSpec
 from collection.encoding import DEFAULT_CODEC
-from collection.render_pool import PooledRenderer, RenderPool, Scene
+from collection.names import safe_child
+from collection.render_pool import Scene
+from collection.save_process import SaveProcess
 
 if TYPE_CHECKING:
     from collection.annotations import EpisodeAnnotation
@@ -102,15 +105,6 @@ def _scene(spec: EnvSpec, schema) -> Scene:
     return Scene(spec.robot, spec.task, spec.seed, tuple(schema.image_size), spec.fps, tuple(schema.cameras))
 
 
-def _spec_of(pending) -> EnvSpec | None:
-    spec = pending.context.get("spec")
-    try:
-        return EnvSpec(**{**spec, "image_size": tuple(spec["image_size"])})
-    except (TypeError, KeyError) as e:
-        log.warning("pending episode %s has no usable scene spec (%r); it stays pending", pending.name, e)
-        return None
-
-
 class RecordingController:
     """Start / add / stop / discard episodes; thread-safety is the caller's (the studio holds the loop lock)."""
 
@@ -120,8 +114,8 @@ class RecordingController:
         self.data_dir = Path(data_dir)
         self.vcodec = vcodec
         self.write_mcap = write_mcap
-        self.pool = RenderPool(render_workers, nice=SAVE_NICE)
-        self._recorders: dict[str, object] = {}
+        self.saver = SaveProcess(render_workers, nice=SAVE_NICE)
+        self._recorders: dict[str, object] = {}  # name -> collection.save_process.RemoteRecorder
         self._lock = threading.RLock()  # opening a recorder: the studio's threads and the resume thread
         self.active: EpisodeMeta | None = None
         self._started_at = 0.0
@@ -134,13 +128,13 @@ class RecordingController:
     # -- datasets ----------------------------------------------------------------------------------
 
     def recorder(self, name: str, schema):
-        """The (cached) recorder of dataset ``name``; creates or resumes it. Schema mismatches raise."""
-        from app.warm import import_heavy
-        from collection.recorder import Recorder
-
-        import_heavy("lerobot.datasets.lerobot_dataset")  # never beside another heavy import (app.warm)
+        """The (cached) recorder of dataset ``name``; creates or resumes it in the save process (a
+        dead save process is restarted). Schema mismatches raise."""
         with self._lock:
             rec = self._recorders.get(name)
+            if rec is not None and not rec.usable:
+                rec = self._recorders.pop(name)  # its save process died: open it in a new one
+                rec = None
             if rec is not None:
                 if rec.schema != schema:
                     diff = [
@@ -153,19 +147,8 @@ class RecordingController:
                         f"({', '.join(diff) or 'state layout'}); pick another dataset name"
                     )
                 return rec
-
-            def render_pending(pending):
-                spec = _spec_of(pending)
-                return None if spec is None else PooledRenderer(self.pool, _scene(spec, schema))
-
-            rec = Recorder.open(
-                self.data_dir,
-                name,
-                schema,
-                vcodec=self.vcodec,
-                write_mcap=self.write_mcap,
-                render_pending=render_pending,
-            )
+            root = safe_child(self.data_dir, name, "dataset name")
+            rec = self.saver.open(root, schema, vcodec=self.vcodec, write_mcap=self.write_mcap)
             self._recorders[name] = rec
             # Episodes a killed studio had stopped are saved first, and show as saves of this session.
             self.saves.extend(SaveRecord(name, f) for f in rec.resumed)
@@ -198,8 +181,18 @@ class RecordingController:
         return opened
 
     def resume_pending_in_background(self) -> threading.Thread:
-        """:meth:`resume_pending` on a thread of its own (opening datasets takes a moment)."""
-        thread = threading.Thread(target=self.resume_pending, name="wall-resume-pending", daemon=True)
+        """Start the save process and :meth:`resume_pending`, on a thread of their own (the process
+        imports lerobot and opening datasets takes a moment: the first Record need not wait for it)."""
+
+        def run() -> None:
+            try:
+                self.saver.start()
+            except Exception as e:  # noqa: BLE001 - the first Record tries again and reports it
+                log.warning("the save process did not start: %s", e)
+                return
+            self.resume_pending()
+
+        thread = threading.Thread(target=run, name="wall-resume-pending", daemon=True)
         thread.start()
         return thread
 
@@ -250,8 +243,8 @@ class RecordingController:
             raise AppError(f"already recording into {self.active.dataset!r}; stop or discard first")
         rec = self.recorder(meta.dataset, schema)
         rec.start_episode(meta.instruction)
-        # The save renders this scene: have the workers start and build it while the operator records.
-        self.pool.warm_up(_scene(meta.spec, rec.schema), wait=False)
+        # The save renders this scene: have the workers build it while the operator records.
+        self.saver.warm_up(_scene(meta.spec, rec.schema))
         self.active = meta
         self._started_at = time.time()
         self._frames = 0
@@ -297,11 +290,12 @@ class RecordingController:
         """Store the taken episode's frames on disk and queue its save; on failure it is still recording."""
         meta = stopped.meta
         rec = self._recorders[meta.dataset]
+        scene = _scene(meta.spec, rec.schema)
         try:
             future = rec.save_episode_async(
                 stopped.annotation,
-                render=PooledRenderer(self.pool, _scene(meta.spec, rec.schema)),
-                context={"spec": dataclasses.asdict(meta.spec)},
+                scene,
+                context={"spec": dataclasses.asdict(meta.spec), "scene": dataclasses.asdict(scene)},
                 first=stopped.frames,
             )
         except BaseException:
@@ -366,12 +360,6 @@ class RecordingController:
     def close(self) -> None:
         """Finish every queued save (they are on disk: a kill instead only defers them), then stop."""
         with self._lock:
-            recorders = list(self._recorders.values())
             self._recorders.clear()
-        for rec in recorders:
-            try:
-                rec.close()
-            except Exception:  # noqa: BLE001 - closing must reach every recorder
-                log.exception("closing a recorder failed")
-        self.pool.close()
+        self.saver.close()  # closes every dataset open in it, each after its saves
         self.active = None

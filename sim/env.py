@@ -98,6 +98,7 @@ class Env:
         self.controller_config = controller_config
         self.state_names = STATE_NAMES
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        self._digest_of: tuple = (None, None)  # ((model id, offwidth, offheight), its render digest)
         self._build(seed)
 
     # -- construction ----------------------------------------------------------------------------
@@ -143,7 +144,7 @@ class Env:
             raise SimError(
                 f"a scene prepared for {scene.robot_name}/{scene.task} cannot replace {self.robot_name}/{self.task.name}"
             )
-        old_digest = render_digest(self.model) if self._renderers else None
+        old_digest = self._digest() if self._renderers else None
         self.seed, self.layout, self.robot = scene.seed, scene.layout, scene.robot
         self.model, self.data, self.view, self.controller = scene.model, scene.data, scene.view, scene.controller
         self._keep_renderers(old_digest)
@@ -273,11 +274,20 @@ class Env:
         """Rebind the renderers to the new model when its render assets are the old one's, else close them."""
         for h, w in self._renderers:
             self._ensure_framebuffer(h, w)  # as the old model was grown, so the digests compare
-        if old_digest is not None and render_digest(self.model) == old_digest:
+        if old_digest is not None and self._digest() == old_digest:
             for r in self._renderers.values():
                 rebind(r, self.model)
         else:
             self._close_renderers()
+
+    def _digest(self) -> bytes | None:
+        """``render_digest`` of the current model, kept until the model or its framebuffer changes
+        (one digest per new layout, not two: ~5 ms of Python each)."""
+        vis = self.model.vis.global_
+        key = (id(self.model), vis.offwidth, vis.offheight)
+        if self._digest_of[0] != key:
+            self._digest_of = (key, render_digest(self.model))
+        return self._digest_of[1]
 
     def _close_renderers(self) -> None:
         for r in self._renderers.values():

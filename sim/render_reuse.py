@@ -28,9 +28,11 @@ def render_digest(model: mujoco.MjModel) -> bytes | None:
     if model.nskin or model.nflex:
         return None
     h = hashlib.blake2b(digest_size=16)
-    for name in sorted(n for n in dir(model) if n.startswith(_ASSET_PREFIXES)):
+    for name in _asset_names(model):
         h.update(name.encode())
-        h.update(np.ascontiguousarray(getattr(model, name)).tobytes())
+        # The array's own buffer: hashing it releases the GIL, where tobytes() copied megabytes of
+        # meshes holding it (a studio thread that shares the GIL with the control loop digests).
+        h.update(np.ascontiguousarray(getattr(model, name)).data)
     planes = model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE  # each plane geom gets its own display list
     for arr in (model.geom_size[planes], model.geom_matid[planes], model.geom_dataid[planes]):
         h.update(np.ascontiguousarray(arr).tobytes())
@@ -41,6 +43,16 @@ def render_digest(model: mujoco.MjModel) -> bytes | None:
             h.update(np.asarray(getattr(struct, name)).tobytes())
     h.update(np.asarray([model.stat.extent, *model.stat.center]).tobytes())  # fog and shadow ranges
     return h.digest()
+
+
+_names: tuple[str, ...] | None = None
+
+
+def _asset_names(model: mujoco.MjModel) -> tuple[str, ...]:
+    global _names
+    if _names is None:  # every MjModel has the same attributes; dir() of one costs ~1 ms
+        _names = tuple(sorted(n for n in dir(model) if n.startswith(_ASSET_PREFIXES)))
+    return _names
 
 
 def rebind(renderer: mujoco.Renderer, model: mujoco.MjModel) -> None:

@@ -98,7 +98,7 @@ class Env:
         self.controller_config = controller_config
         self.state_names = STATE_NAMES
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
-        self._digest_of: tuple = (None, None)  # ((model id, offwidth, offheight), its render digest)
+        self._digest_of: tuple = (None, None, None)  # (model, its framebuffer size, its render digest)
         self._build(seed)
 
     # -- construction ----------------------------------------------------------------------------
@@ -284,10 +284,10 @@ class Env:
         """``render_digest`` of the current model, kept until the model or its framebuffer changes
         (one digest per new layout, not two: ~5 ms of Python each)."""
         vis = self.model.vis.global_
-        key = (id(self.model), vis.offwidth, vis.offheight)
-        if self._digest_of[0] != key:
-            self._digest_of = (key, render_digest(self.model))
-        return self._digest_of[1]
+        model, size, digest = self._digest_of
+        if model is not self.model or size != (vis.offwidth, vis.offheight):  # the model itself: an id may be reused
+            self._digest_of = (self.model, (vis.offwidth, vis.offheight), render_digest(self.model))
+        return self._digest_of[2]
 
     def _close_renderers(self) -> None:
         for r in self._renderers.values():

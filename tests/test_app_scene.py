@@ -93,3 +93,34 @@ def test_lock_notifies_and_requires():
     with pytest.raises(AppError, match="nobody"):
         lock.require(4)
     assert seen == [4, None]
+
+
+def test_a_new_layout_of_the_same_geometry_moves_bodies_and_sends_no_mesh():
+    import viser
+
+    from sim.env import make_env
+
+    env = make_env("aloha", "color_block_sorting", seed=0, image_size=(32, 32))
+    other = make_env("aloha", "switch_pressing", seed=0, image_size=(32, 32))
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        mirror = SceneMirror(server.scene, env.model, env.data.xpos, env.data.xquat, root="/t")
+        before = {b: f.position.copy() for b, f in mirror.frames.items()}
+        env.reset(seed=1)  # the blocks and patches elsewhere, the same geoms
+        added = []
+        scene = server.scene
+        for name in ("add_mesh_simple", "add_box", "add_frame"):
+            original = getattr(scene, name)
+            setattr(scene, name, lambda *a, _o=original, **k: added.append(a[0]) or _o(*a, **k))
+        assert mirror.follow(env.model, env.data.xpos, env.data.xquat)
+        assert added == []  # nothing new in the scene: only poses were sent
+        moved = [b for b, f in mirror.frames.items() if not np.allclose(f.position, before[b])]
+        static_moved = [b for b in moved if not moving_bodies(env.model)[b]]
+        assert static_moved  # the fixed patches too, which update() never moves
+        for b, f in mirror.frames.items():
+            assert np.allclose(f.position, env.data.xpos[b]) and np.allclose(f.wxyz, env.data.xquat[b])
+        assert not mirror.follow(other.model, other.data.xpos, other.data.xquat)  # other geometry
+    finally:
+        server.stop()
+        env.close()
+        other.close()

@@ -9,6 +9,7 @@ messages, not a mesh upload.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import re
 from dataclasses import dataclass
 from typing import Any, Callable, ContextManager
@@ -79,6 +80,23 @@ def moving_bodies(model: mujoco.MjModel) -> np.ndarray:
         own = model.body_jntnum[b] > 0 or model.body_mocapid[b] >= 0
         moving[b] = own or moving[model.body_parentid[b]]
     return moving
+
+
+def geometry_key(model: mujoco.MjModel) -> bytes:
+    """A digest of everything a mirror draws but body poses: each visual geom (its body, shape, size,
+    colour, local pose, mesh) and which bodies move. A task's new seed often keeps it (only where
+    things stand changes), and then the browser needs no mesh again (:meth:`SceneMirror.follow`)."""
+    h = hashlib.blake2b(digest_size=16)
+    for g in visual_geoms(model):
+        h.update(body_name(model, g.body_id).encode())
+        h.update(np.array([g.type], np.int64).data)
+        for a in (g.size, g.rgba, g.pos, g.quat):
+            h.update(np.ascontiguousarray(a, np.float64).data)
+        if g.type == mujoco.mjtGeom.mjGEOM_MESH:
+            for a in mesh_arrays(model, g.mesh_id):
+                h.update(np.ascontiguousarray(a).data)
+    h.update(moving_bodies(model).data)
+    return h.digest()
 
 
 def mesh_arrays(model: mujoco.MjModel, mesh_id: int) -> tuple[np.ndarray, np.ndarray]:
@@ -176,6 +194,7 @@ class SceneMirror:
     ) -> None:
         self.root = root
         self._atomic = atomic
+        self.key = geometry_key(model)
         self._moving = moving_bodies(model)
         self.frames: dict[int, Any] = {}  # body id -> frame handle
         self._sent_pos: dict[int, np.ndarray] = {}
@@ -223,6 +242,22 @@ class SceneMirror:
                 self._sent_pos[b] = xpos[b].copy()
                 self._sent_quat[b] = xquat[b].copy()
         return len(changed)
+
+    def follow(self, model: mujoco.MjModel, xpos: np.ndarray, xquat: np.ndarray) -> bool:
+        """Show ``model``, a new layout of the same geometry (:func:`geometry_key`), by moving every
+        body, static ones included: no geometry is sent again. False (nothing sent) if the geometry
+        differs: build a new mirror then."""
+        if geometry_key(model) != self.key:
+            return False
+        ctx = self._atomic() if self._atomic is not None else contextlib.nullcontext()
+        with ctx:
+            for b, frame in self.frames.items():
+                if not (np.allclose(xpos[b], self._sent_pos[b]) and np.allclose(xquat[b], self._sent_quat[b])):
+                    frame.position = xpos[b]
+                    frame.wxyz = xquat[b]
+                    self._sent_pos[b] = np.array(xpos[b], dtype=float)
+                    self._sent_quat[b] = np.array(xquat[b], dtype=float)
+        return True
 
     @property
     def visible(self) -> bool:

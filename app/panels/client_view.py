@@ -146,12 +146,15 @@ class ClientView:
         if snap is None:
             return
         if snap.scene_key != self._scene_key or self.mirror is None:
-            if self.mirror is not None:
-                self.mirror.remove()
-            self.mirror = SceneMirror(
-                self.client.scene, snap.model, snap.xpos, snap.xquat, root="/sim", atomic=self.client.atomic
-            )
-            self.mirror.visible = self.live_visible
+            # A new seed of the same geometry only moves bodies: no meshes for the browser to take in
+            # again (its software WebGL took the cores the live loop needed, right after each Stop).
+            if self.mirror is None or not self.mirror.follow(snap.model, snap.xpos, snap.xquat):
+                if self.mirror is not None:
+                    self.mirror.remove()
+                self.mirror = SceneMirror(
+                    self.client.scene, snap.model, snap.xpos, snap.xquat, root="/sim", atomic=self.client.atomic
+                )
+                self.mirror.visible = self.live_visible
             self._scene_key = snap.scene_key
         elif self.live_visible:
             self.mirror.update(snap.xpos, snap.xquat)

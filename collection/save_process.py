@@ -157,41 +157,46 @@ class SaveProcess:
             if self._closing:
                 continue
             try:
-                self._apply(executor.submit(_poll).result())
+                call = executor.submit(_poll)
+            except RuntimeError:  # shut down: by close(), _broken() or the interpreter's exit
+                return
+            try:
+                self._apply(call.result())
             except BrokenProcessPool as e:
                 self._broken(executor, e)
-                return
-            except RuntimeError:  # shut down: by close(), _broken() or the interpreter's exit
                 return
             except Exception:  # noqa: BLE001 - a bad report must not end the polls
                 log.exception("reading the save process's report failed")
 
     def _call(self, fn, *args):
         """Run ``fn(*args)`` in the process and wait for it (every such call returns at once there)."""
-        executor = self._executor_now()
+        call, executor = self._submit(fn, *args)
         try:
-            return executor.submit(fn, *args).result()
-        except (BrokenProcessPool, RuntimeError) as e:  # RuntimeError: it was shut down meanwhile
-            self._broken(executor, e)
+            return call.result()
+        except BrokenProcessPool as e:  # an error of fn itself is raised as it is
+            self._broken(executor, e)  # now, not only once the callback runs
             raise CollectionError(f"the save process stopped ({e}); it is restarted on the next dataset opened") from e
 
     def _send(self, fn, *args) -> concurrent.futures.Future:
         """``fn(*args)`` in the process, without waiting; a failure shows in the returned future."""
+        return self._submit(fn, *args)[0]
+
+    def _submit(self, fn, *args) -> tuple[concurrent.futures.Future, concurrent.futures.ProcessPoolExecutor]:
         executor = self._executor_now()
         try:
             call = executor.submit(fn, *args)
-        except (BrokenProcessPool, RuntimeError) as e:
+        except (BrokenProcessPool, RuntimeError) as e:  # RuntimeError: shut down meanwhile
             self._broken(executor, e)
             call = concurrent.futures.Future()
             call.set_exception(BrokenProcessPool(str(e)))
-            return call
+            return call, executor
 
         def died(c: concurrent.futures.Future) -> None:  # before the caller's callbacks: they see it failed
             if not c.cancelled() and isinstance(c.exception(), BrokenProcessPool):
                 self._broken(executor, c.exception())
 
         call.add_done_callback(died)
-        return call
+        return call, executor
 
     def _broken(self, executor, error: BaseException) -> None:
         """The process died: fail what waits on it; the next call starts a new one."""
@@ -268,8 +273,10 @@ class SaveProcess:
             self._closing = True
         try:
             self._apply(executor.submit(_shutdown).result())
-        except (BrokenProcessPool, RuntimeError) as e:  # died, or shut down meanwhile
+        except BrokenProcessPool as e:
             self._broken(executor, e)
+        except RuntimeError as e:  # shut down meanwhile (_broken), or the interpreter is exiting
+            log.warning("the save process was stopped before its saves finished (%s); they stay pending", e)
         finally:
             with self._lock:
                 if self._executor is executor:

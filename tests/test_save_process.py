@@ -52,6 +52,10 @@ def test_episodes_recorded_here_are_saved_by_the_process(tmp_path, monkeypatch):
             rec.save_episode_async(annotation())
         rec.close()
         assert not rec.usable
+        pid = proc.pid
+        with pytest.raises(CollectionError, match="does not match"):  # an error of the call, not of the process
+            proc.open(root, make_schema(fps=15))
+        assert proc.alive and proc.pid == pid
         rec = proc.open(root, make_schema(), vcodec="h264")  # reopened, it appends
         assert rec.num_episodes == 2
         assert _record(rec, 2, episode=2).result(timeout=120).index == 2

@@ -20,6 +20,30 @@ from collection.pending import PendingStore
 from sim.action_space import ACTION_DIM
 
 
+class RecordsEpisodes:
+    """The recording half of a recorder's API, over its ``_buffer`` (``Recorder``, ``RemoteRecorder``)."""
+
+    _buffer: EpisodeBuffer
+
+    @property
+    def recording(self) -> bool:
+        return self._buffer.recording
+
+    @property
+    def num_frames(self) -> int:
+        return len(self._buffer.frames)
+
+    def start_episode(self, instruction: str) -> None:
+        self._buffer.start(instruction)
+
+    def add_frame(self, frame: RecordedFrame) -> None:
+        self._buffer.add(frame)
+
+    def discard_episode(self) -> int:
+        """Drop the episode in progress; returns how many frames were dropped."""
+        return self._buffer.discard()
+
+
 class EpisodeBuffer:
     def __init__(self, schema: DatasetSchema) -> None:
         self.schema = schema
@@ -49,17 +73,26 @@ class EpisodeBuffer:
         return n
 
     def store(
-        self, store: PendingStore, annotation: EpisodeAnnotation, context: dict, first: int | None = None
+        self,
+        store: PendingStore,
+        annotation: EpisodeAnnotation,
+        context: dict,
+        first: int | None = None,
+        undrawable: str | None = None,
     ) -> tuple[str, str, list[RecordedFrame]]:
         """Write the episode (or its first ``first`` frames) to ``store``: (pending name, instruction, frames).
 
         Without ``first`` the episode ends; with it the caller records on into the same episode (and
         discards it later). If writing fails, nothing changes: the episode is still being recorded.
+        ``undrawable``: nothing can draw frames recorded without images, and the error says this if
+        there are any (what to pass instead); None: a renderer will draw them.
         """
         if self.instruction is None or not self.frames:
             raise CollectionError("no frames recorded; nothing to save")
         instruction = self.instruction
         frames = self.frames if first is None else self.frames[:first]
+        if undrawable and any(f.images is None for f in frames):
+            raise CollectionError(f"some frames have no images; {undrawable}")
         name = store.write(instruction, frames, annotation, context)
         if first is None:
             self.discard()

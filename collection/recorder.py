@@ -50,7 +50,7 @@ import numpy as np
 from collection import journal
 from collection.annotations import ANNOTATIONS_PATH, LOCK_PATH, Annotations, EpisodeAnnotation
 from collection.encoding import DEFAULT_CODEC, check_codec, quiet_encoders, tune_lerobot_saving
-from collection.episode_buffer import EpisodeBuffer
+from collection.episode_buffer import EpisodeBuffer, RecordsEpisodes
 from collection.errors import CollectionError
 from collection.features import ACTION, CURRENT_KEYS, STATE, DatasetSchema, FeatureKeys, image_key, keys_of
 from collection.frame import RecordedFrame
@@ -114,7 +114,7 @@ class _Episode:
         self.frames: list[RecordedFrame] = []
 
 
-class Recorder:
+class Recorder(RecordsEpisodes):
     """Appends episodes to the dataset at ``root``; see the module docstring."""
 
     def __init__(
@@ -250,24 +250,6 @@ class Recorder:
         """Episodes saved so far (saves still running are not counted); safe from any thread."""
         return self._saved
 
-    @property
-    def recording(self) -> bool:
-        return self._buffer.recording
-
-    @property
-    def num_frames(self) -> int:
-        return len(self._buffer.frames)
-
-    def start_episode(self, instruction: str) -> None:
-        self._buffer.start(instruction)
-
-    def add_frame(self, frame: RecordedFrame) -> None:
-        self._buffer.add(frame)
-
-    def discard_episode(self) -> int:
-        """Drop the episode in progress; returns how many frames were dropped."""
-        return self._buffer.discard()
-
     def _checked(self, f: RecordedFrame) -> RecordedFrame:
         return self._buffer.check(f)
 
@@ -296,10 +278,13 @@ class Recorder:
         goes on adding frames while another thread stores these (~0.1 s a recorded minute), then
         discards it; if storing fails, the episode is still being recorded, with no frame missing.
         """
-        end = len(self._buffer.frames) if first is None else first
-        if render is None and any(f.images is None for f in self._buffer.frames[:end]):
-            raise CollectionError("some frames have no images; pass render=... to draw them from physics state")
-        source, instruction, frames = self._buffer.store(self._store, annotation, context or {}, first)
+        source, instruction, frames = self._buffer.store(
+            self._store,
+            annotation,
+            context or {},
+            first,
+            undrawable=None if render is not None else "pass render=... to draw them from physics state",
+        )
         episode = _Episode(instruction)
         episode.frames = frames
         drawing = _Drawing(render, episode.frames)

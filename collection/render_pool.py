@@ -120,31 +120,36 @@ class RenderPool:
             self._reset()
             raise CollectionError(f"a render worker died ({e}); the pool restarts on the next save") from e
 
-    def _reset(self) -> list[multiprocessing.process.BaseProcess]:
-        """Drop the executor (the next submit starts a new one); returns its worker processes."""
+    def _reset(self, timeout: float = 0.0) -> None:
+        """Drop the executor (the next submit starts a new one), see :func:`shut_down`."""
         with self._lock:
             executor, self._executor = self._executor, None
-        if executor is None:
-            return []
-        processes = list((getattr(executor, "_processes", None) or {}).values())  # private, CPython 3.9-3.13
-        executor.shutdown(wait=False, cancel_futures=True)
-        return processes
+        if executor is not None:
+            shut_down(executor, timeout)
 
     def close(self, timeout: float = 10.0) -> None:
         """Stop the workers; one that has not exited ``timeout`` s after being asked is killed (a
-        renderer holds nothing to flush). Seen once in the test suite: after ``shutdown`` CPython 3.11's
-        executor left idle workers waiting for a task, and its own join never returned."""
-        procs = self._reset()
-        stuck = running(procs, timeout)
-        for proc in stuck:
-            proc.kill()
-        running(stuck, 1.0)
+        renderer holds nothing to flush)."""
+        self._reset(timeout)
 
     def __enter__(self) -> RenderPool:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def shut_down(executor: concurrent.futures.ProcessPoolExecutor, timeout: float = 0.0) -> None:
+    """Shut ``executor`` down, cancelling what has not started; with ``timeout``, kill its workers
+    that have not exited by then. Seen once in the test suite: after ``shutdown`` CPython 3.11's
+    executor left idle workers waiting for a task, and its own join never returned."""
+    procs = list((getattr(executor, "_processes", None) or {}).values())  # private, CPython 3.9-3.13
+    executor.shutdown(wait=False, cancel_futures=True)
+    if timeout > 0:
+        stuck = running(procs, timeout)
+        for proc in stuck:
+            proc.kill()
+        running(stuck, 1.0)
 
 
 def running(procs: list[multiprocessing.process.BaseProcess], timeout: float = 0.0) -> list:

@@ -33,13 +33,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from collection.annotations import EpisodeAnnotation
-from collection.episode_buffer import EpisodeBuffer
+from collection.episode_buffer import EpisodeBuffer, RecordsEpisodes
 from collection.errors import CollectionError
 from collection.features import DatasetSchema
-from collection.frame import RecordedFrame
 from collection.pending import PendingEpisode, PendingStore
 from collection.recorder import SavedEpisode, SaveProgress
-from collection.render_pool import PooledRenderer, RenderPool, Scene, die_with_parent, running
+from collection.render_pool import PooledRenderer, RenderPool, Scene, die_with_parent, shut_down
 
 POLL_S = 0.2  # how stale a progress bar may be; each poll costs the studio a few dozen µs
 
@@ -133,6 +132,7 @@ class SaveProcess:
 
     def _run(self, ready: concurrent.futures.Future, stop: threading.Event) -> None:
         """Spawn the process (from this thread: PR_SET_PDEATHSIG follows it), then poll it until stopped."""
+        executor = None
         try:
             low = _lowered(self.nice)
             executor = concurrent.futures.ProcessPoolExecutor(
@@ -149,6 +149,8 @@ class SaveProcess:
                     os.setpriority(os.PRIO_PROCESS, proc.pid, low)
             pid = first.result()
         except BaseException as e:  # noqa: BLE001 - reported to whoever waits for the start
+            if executor is not None:
+                shut_down(executor, 1.0)
             ready.set_exception(CollectionError(f"the save process did not start: {e!r}"))
             return
         self._executor = executor
@@ -209,7 +211,7 @@ class SaveProcess:
             closed, self._closed = self._closed, {}
             # No save runs any more; the counts stay what they were until a new process reopens.
             self.status = {root: DatasetStatus(st.num_episodes) for root, st in self.status.items()}
-        executor.shutdown(wait=False, cancel_futures=True)
+        shut_down(executor)
         why = f"the save process died ({error!r})"
         for (root, source), f in futures.items():
             _fail(
@@ -281,15 +283,12 @@ class SaveProcess:
             with self._lock:
                 if self._executor is executor:
                     self._executor = None
-            procs = list((getattr(executor, "_processes", None) or {}).values())  # private, CPython 3.9-3.13
-            executor.shutdown(wait=False, cancel_futures=True)
-            for proc in running(procs, timeout):
-                proc.kill()
+            shut_down(executor, timeout)
             stop.set()  # the poll thread ends last: its end would SIGKILL the process
             thread.join(timeout)
 
 
-class RemoteRecorder:
+class RemoteRecorder(RecordsEpisodes):
     """A dataset open in the save process: records here, saves there. The part of ``Recorder``'s
     API the studio uses; a save is given the ``Scene`` that draws its images, not a renderer."""
 
@@ -326,25 +325,6 @@ class RemoteRecorder:
     def progress(self) -> tuple[SaveProgress, ...]:
         return self._status().progress
 
-    # -- recording (in this process) -------------------------------------------------------------
-
-    @property
-    def recording(self) -> bool:
-        return self._buffer.recording
-
-    @property
-    def num_frames(self) -> int:
-        return len(self._buffer.frames)
-
-    def start_episode(self, instruction: str) -> None:
-        self._buffer.start(instruction)
-
-    def add_frame(self, frame: RecordedFrame) -> None:
-        self._buffer.add(frame)
-
-    def discard_episode(self) -> int:
-        return self._buffer.discard()
-
     def save_episode_async(
         self,
         annotation: EpisodeAnnotation,
@@ -358,10 +338,13 @@ class RemoteRecorder:
         hand-over is the pending write (~0.1 s a recorded minute), never a wait on the process."""
         if not self.usable:
             raise CollectionError(f"{self.root.name} is no longer open in the save process; open it again")
-        end = len(self._buffer.frames) if first is None else first
-        if scene is None and any(f.images is None for f in self._buffer.frames[:end]):
-            raise CollectionError("some frames have no images; pass the scene that draws them")
-        source, _, _ = self._buffer.store(self._store, annotation, context or {}, first)
+        source, _, _ = self._buffer.store(
+            self._store,
+            annotation,
+            context or {},
+            first,
+            undrawable=None if scene is not None else "pass the scene that draws them",
+        )
         future = self._proc._future(self._key, source)
         call = self._proc._send(_save, self._key, source, scene)
         call.add_done_callback(lambda c: _fail_if_refused(c, future))

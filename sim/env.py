@@ -119,12 +119,7 @@ class Env:
             model = spec.compile()
         except ValueError as e:
             raise SimError(f"task {self.task.name!r} built a scene MuJoCo rejects: {e}") from e
-        model.opt.timestep = 1.0 / (self.fps * self.substeps)
-        data = mujoco.MjData(model)
-        view = SimView(model, data, robot)
-        _home(model, data, robot)
-        controller = Controller(model, data, robot, self.fps, self.controller_config, view)
-        return PreparedScene(self.robot_name, self.task.name, seed, layout, robot, model, data, view, controller)
+        return PreparedScene(self.robot_name, self.task.name, seed, layout, robot, model, *self._homed(model, robot))
 
     def copy_scene(self, scene: PreparedScene) -> PreparedScene:
         """``scene`` (prepared by an env of this robot and task, maybe installed and stepping there)
@@ -132,12 +127,16 @@ class Env:
         layout. No layout or compile in Python: ~10 ms where ``prepare`` takes 65-95, on a thread
         that shares the studio's GIL with its control loop. Stepping env's model is only read."""
         model = copy.copy(scene.model)  # mj_copyModel: mj_step never writes the model
+        data, view, controller = self._homed(model, scene.robot)
+        return dataclasses.replace(scene, model=model, data=data, view=view, controller=controller)
+
+    def _homed(self, model: mujoco.MjModel, robot: RobotInfo) -> tuple[mujoco.MjData, SimView, Controller]:
+        """``model`` stepped at this env's rate: new data, homed, and the view and controller on it."""
         model.opt.timestep = 1.0 / (self.fps * self.substeps)
         data = mujoco.MjData(model)
-        _home(model, data, scene.robot)
-        view = SimView(model, data, scene.robot)
-        controller = Controller(model, data, scene.robot, self.fps, self.controller_config, view)
-        return dataclasses.replace(scene, model=model, data=data, view=view, controller=controller)
+        view = SimView(model, data, robot)
+        _home(model, data, robot)
+        return data, view, Controller(model, data, robot, self.fps, self.controller_config, view)
 
     def _install(self, scene: PreparedScene) -> None:
         if (scene.robot_name, scene.task) != (self.robot_name, self.task.name):

@@ -16,6 +16,7 @@ import numpy as np
 import sim.tasks  # noqa: F401  (the package's __init__ imports, and so registers, every task)
 from sim import action_space as A
 from sim.controller import Controller, ControllerConfig
+from sim.frustum_cull import culled
 from sim.render_reuse import rebind, render_digest
 from sim.robots import build_robot, robot_names
 from sim.robots.robot_info import RobotInfo
@@ -97,6 +98,9 @@ class Env:
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.controller_config = controller_config
         self.state_names = STATE_NAMES
+        # Leave out of each frame what its camera cannot see (sim.frustum_cull: the same pixels, less to
+        # draw on a software rasteriser); False draws every geom and the skybox, as MuJoCo does.
+        self.cull_offscreen = True
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         self._digest_of: tuple = (None, None, None)  # (model, its framebuffer size, its render digest)
         self._build(seed)
@@ -261,7 +265,10 @@ class Env:
                 ) from e
         r = self._renderers[key]
         r.update_scene(self.data, camera=camera)
-        return r.render()
+        if not self.cull_offscreen:
+            return r.render()
+        with culled(r.scene, w / h):
+            return r.render()
 
     def _ensure_framebuffer(self, h: int, w: int) -> None:
         # The offscreen buffer is fixed at compile time; grow it before a larger renderer is made.

@@ -527,3 +527,98 @@ def test_a_copied_scene_draws_the_live_one_and_shares_nothing_with_it():
     np.testing.assert_array_equal(live.physics_state(), before)  # stepping the copy moved nothing live
     for env in (live, twin, fresh):
         env.close()
+
+
+_CULL_XML = """
+<mujoco>
+  <visual><global offwidth="64" offheight="32"/></visual>
+  <asset><texture type="skybox" builtin="gradient" rgb1="0.3 0.5 0.7" rgb2="0 0 0" width="32" height="32"/></asset>
+  <worldbody>
+    <light pos="0 0 1" dir="0 0 -1" castshadow="{shadow}"/>
+    <camera name="eye" pos="0 0 0" fovy="45"/>
+    <geom name="centre" type="sphere" size="0.1" pos="0 0 -2"/>
+    <geom name="grazes_top" type="sphere" size="0.1" pos="0 0.85 -2"/>
+    <geom name="above" type="sphere" size="0.1" pos="0 0.95 -2"/>
+    <geom name="grazes_right" type="sphere" size="0.1" pos="1.70 0 -2"/>
+    <geom name="right" type="sphere" size="0.1" pos="1.90 0 -2"/>
+    <geom name="left" type="box" size="0.1 0.1 0.1" pos="-1.95 0 -2"/>
+    <geom name="below" type="capsule" size="0.05 0.05" pos="0 -1.2 -2"/>
+    <geom name="behind" type="sphere" size="0.1" pos="0 0 2"/>
+    <geom name="floor" type="plane" size="{floor} {floor} 0.1" pos="0 0 {floor_z}" rgba="0.5 0.5 0.5 1"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def _culled_names(
+    shadow: bool = False, floor: float = 0.5, floor_z: float = -3.0
+) -> tuple[set[str], bool, np.ndarray, np.ndarray]:
+    """(geoms left out, whether the skybox was, the image drawn whole, the image drawn culled)."""
+    from sim.frustum_cull import culled
+
+    m = mujoco.MjModel.from_xml_string(_CULL_XML.format(shadow=str(shadow).lower(), floor=floor, floor_z=floor_z))
+    if floor_z > -1:  # a floor meant to lie nearer than the near clip plane
+        assert -floor_z < m.vis.map.znear * m.stat.extent
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    with mujoco.Renderer(m, height=32, width=64) as r:
+        r.update_scene(d, camera="eye")
+        whole = r.render()
+        r.update_scene(d, camera="eye")
+        with culled(r.scene, 64 / 32) as n:
+            names = {
+                m.geom(g.objid).name for g in r.scene.geoms[: r.scene.ngeom] if g.type == mujoco.mjtGeom.mjGEOM_NONE
+            }
+            sky_hidden = not r.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX]
+            image = r.render()
+        assert n == len(names)
+        assert r.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX]  # put back
+        return names, sky_hidden, whole, image
+
+
+def test_cull_offscreen_leaves_out_exactly_what_the_camera_cannot_see():
+    """Spheres that only graze the view (centre outside it, sphere across the edge) are kept; those a
+    radius beyond any side, behind the eye, and the unbounded plane are not mistaken; the image is the
+    same pixel for pixel. The 2:1 viewport widens the view sideways only (1.70 in, 1.90 out). The
+    skybox goes only when the floor fills the view: a floor 3 m below the eye, facing it, must reach
+    3 x tan(22.5°) x 2 = 2.49 m sideways at the image's corners."""
+    out = {"above", "right", "left", "below", "behind"}
+    for floor, hidden in ((0.5, False), (2.4, False), (2.6, True)):
+        names, sky_hidden, whole, culled = _culled_names(floor=floor)
+        assert (names, sky_hidden) == (out, hidden), floor
+        np.testing.assert_array_equal(culled, whole, err_msg=f"floor {floor}")
+    # A wide floor nearer than the near clip plane is clipped away: the sky shows.
+    names, sky_hidden, whole, culled = _culled_names(floor=100.0, floor_z=-0.001)
+    assert sky_hidden is False
+    np.testing.assert_array_equal(culled, whole)
+    # A light that casts shadows: an off-screen geom can still darken the image, so nothing is left out.
+    names, sky_hidden, whole, culled = _culled_names(shadow=True, floor=2.6)
+    assert (names, sky_hidden) == (set(), False)
+    np.testing.assert_array_equal(culled, whole)
+
+
+@pytest.mark.parametrize(("robot", "task"), [("aloha", "color_block_sorting"), ("mobile_aloha", "block_sorting")])
+def test_culled_frames_match_whole_ones_along_an_expert_rollout(robot, task):
+    """Env.render leaves out what a camera cannot see (a wrist camera misses most of the other arm, the
+    head camera sees no sky) and draws the same pixels as with every geom and the skybox sent."""
+    from sim.frustum_cull import culled
+
+    env = make_env(robot, task, seed=0, image_size=(48, 48))
+    expert = env.task.expert(env.layout)
+    left_out, sky_hidden = 0, 0
+    for k in range(60):
+        env.step(expert.act(env.view))
+        if k % 12:
+            continue
+        for cam in env.robot.cameras:
+            env.cull_offscreen = False
+            whole = env.render(cam)
+            env.cull_offscreen = True
+            np.testing.assert_array_equal(env.render(cam), whole, err_msg=f"{cam} at tick {k}")
+            drawn = env._renderers[(48, 48)]
+            drawn.update_scene(env.data, camera=cam)
+            with culled(drawn.scene, 1.0) as n:
+                left_out += n
+                sky_hidden += not drawn.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX]
+    assert left_out > 0 and sky_hidden > 0
+    env.close()

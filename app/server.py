@@ -49,9 +49,6 @@ class StudioServer:
         from app.panels.train import shared_registry
 
         self.jobs = shared_registry(studio.config.data_dir)
-        # The Train / Rollouts / Ask tabs import the model code (several seconds): import it now, in the
-        # background, so the first browser does not wait for it.
-        threading.Thread(target=warm_up, name="wall-warm-imports", daemon=True).start()
         self._thread = threading.Thread(target=self._run, name="wall-scene", daemon=True)
         self._thread.start()
 
@@ -126,7 +123,10 @@ def start(
     scene_hz: float = SCENE_HZ,
     shadows: bool = True,
 ) -> StudioServer:
-    """Build the studio and its server and return at once (tests and embedding)."""
+    """Build the studio and its server and return once they run (tests and embedding). The heavy
+    imports come first (``app.warm``): before the studio's live loop starts, so it never shares the
+    GIL with them, and before the page is served, so no tab waits for them."""
+    warm_up()
     base = config or StudioConfig()
     cfg = StudioConfig(**{**base.__dict__, "data_dir": Path(data_dir)})
     Path(data_dir).mkdir(parents=True, exist_ok=True)
@@ -141,6 +141,9 @@ def serve(
     config: StudioConfig | None = None,
 ) -> None:
     """Run the studio until interrupted; prints the URL. Binds 127.0.0.1 unless told otherwise."""
+    took = warm_up(progress=True)  # what start() imports first, with a progress bar
+    if took > 1.0:
+        print(f"Wall Studio: libraries loaded in {took:.1f} s", flush=True)
     app = start(host, port, data_dir, config)
     print(f"Wall Studio: {app.url}  (data: {Path(data_dir).resolve()})", flush=True)
     if host not in ("127.0.0.1", "localhost", "::1"):

@@ -512,6 +512,37 @@ def test_kill_with_stopped_episodes_queued_saves_them_next_time(tmp_path):
     assert not any((root / ".wall_pending").iterdir())
 
 
+def test_server_imports_heavy_modules_before_its_loop_runs(monkeypatch, tmp_path):
+    """An import holds the GIL for up to ~0.4 s (torch's): start() does them before the studio's live
+    loop and the page exist, so a recording started early never overruns for them; serve's progress
+    bar reports them; modules already imported are not imported again."""
+    import socket
+    import sys
+    import threading
+
+    from app import server as srv
+    from app import warm
+
+    seen = []
+
+    def fake_import(name):
+        seen.append((name, sorted(t.name for t in threading.enumerate() if t.name.startswith("wall-"))))
+
+    monkeypatch.setattr(warm, "_import", fake_import)
+    monkeypatch.setattr(warm, "WARM_MODULES", ("json", "not_imported_yet_a", "not_imported_yet_b"))
+    assert "json" in sys.modules
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    app = srv.start(port=port, data_dir=tmp_path / "data", config=StudioConfig(image_size=(32, 32)))
+    try:
+        assert [n for n, _ in seen] == ["not_imported_yet_a", "not_imported_yet_b"]
+        assert all("wall-sim-loop" not in threads and "wall-scene" not in threads for _, threads in seen), seen
+        assert app.studio.loop.running
+    finally:
+        app.close()
+
+
 def test_heavy_imports_wait_for_each_other(monkeypatch):
     """The server's warm-up and a recording opening its dataset never import heavy modules at once
     (torchvision fails when two threads import it together): the second import waits for the first."""

@@ -14,6 +14,7 @@ partially initialized module 'torchvision.transforms'").
 
 from __future__ import annotations
 
+import gc
 import importlib
 import sys
 import threading
@@ -44,9 +45,13 @@ def import_heavy(*names: str) -> None:
 
 
 def warm_up(progress: bool = False) -> float:
-    """Import :data:`WARM_MODULES` now (a progress bar on stderr with ``progress``); returns the
-    seconds it took. A failure is printed, not raised: the tab that needs the module reports it when
-    opened."""
+    """Import :data:`WARM_MODULES` now (a progress bar on stderr with ``progress``), then collect
+    once and freeze what is left; returns the seconds it took. A failure is printed, not raised: the
+    tab that needs the module reports it when opened.
+
+    The freeze (``gc.freeze``): the imports leave ~450k objects that live as long as the process, and
+    every full collection would scan them all again, ~285 ms here holding the GIL (9 of the live loop's
+    ticks). Frozen, a full collection scans only what was made since."""
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -58,4 +63,6 @@ def warm_up(progress: bool = False) -> float:
                 import_heavy(name)
             except Exception:  # noqa: BLE001
                 traceback.print_exc()
+    gc.collect()
+    gc.freeze()
     return time.perf_counter() - t0

@@ -514,8 +514,10 @@ def test_kill_with_stopped_episodes_queued_saves_them_next_time(tmp_path):
 
 def test_server_imports_heavy_modules_before_its_loop_runs(monkeypatch, tmp_path):
     """An import holds the GIL for up to ~0.4 s (torch's): start() does them before the studio's live
-    loop and the page exist, so a recording started early never overruns for them; serve's progress
-    bar reports them; modules already imported are not imported again."""
+    loop and the page exist, so a recording started early never overruns for them; modules already
+    imported are not imported again. What they leave behind is frozen out of the garbage collector's
+    full scans (~285 ms each with the real modules)."""
+    import gc
     import socket
     import sys
     import threading
@@ -539,6 +541,7 @@ def test_server_imports_heavy_modules_before_its_loop_runs(monkeypatch, tmp_path
         assert [n for n, _ in seen] == ["not_imported_yet_a", "not_imported_yet_b"]
         assert all("wall-sim-loop" not in threads and "wall-scene" not in threads for _, threads in seen), seen
         assert app.studio.loop.running
+        assert gc.get_freeze_count() > 0
     finally:
         app.close()
 

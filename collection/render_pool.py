@@ -77,12 +77,22 @@ class RenderPool:
     def _pool(self) -> concurrent.futures.ProcessPoolExecutor:
         with self._lock:
             if self._executor is None:
-                self._executor = concurrent.futures.ProcessPoolExecutor(
+                executor = concurrent.futures.ProcessPoolExecutor(
                     max_workers=self.workers,
                     mp_context=multiprocessing.get_context("spawn"),
                     initializer=_init_worker,
                     initargs=(self.nice,),
                 )
+                # The executor starts a worker on a submit that finds none idle, from the submitting
+                # thread; a worker dies with the thread that started it (die_with_parent). So start
+                # them all now from a thread that lasts as long as this process, not from whichever
+                # thread first saves (a dataset's save thread ends when the dataset is closed).
+                try:
+                    _spawner().submit(lambda: [executor.submit(_warm, None) for _ in range(self.workers)]).result()
+                except BaseException:
+                    shut_down(executor)
+                    raise
+                self._executor = executor
             return self._executor
 
     def warm_up(self, scene: Scene | None = None, wait: bool = True) -> None:
@@ -245,6 +255,18 @@ class PooledRenderer:
 _envs: dict[tuple, object] = {}  # (robot, task, fps, image_size) -> the worker's env of that scene
 
 
+_spawn_lock = threading.Lock()
+_spawn_thread: list[concurrent.futures.ThreadPoolExecutor] = []
+
+
+def _spawner() -> concurrent.futures.ThreadPoolExecutor:
+    """One idle thread, kept until this process exits, that every pool starts its workers from."""
+    with _spawn_lock:
+        if not _spawn_thread:
+            _spawn_thread.append(concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="wall-render-spawn"))
+        return _spawn_thread[0]
+
+
 def _init_worker(nice: int) -> None:
     from sim.env_defaults import configure_environment
 
@@ -261,7 +283,8 @@ def die_with_parent() -> None:
     """Ask Linux to SIGKILL this process when its parent dies (a kill -9 of the parent included).
 
     Linux sends it when the *thread* that spawned this process ends, so spawn such a process from
-    a thread that lives as long as it should (``collection.save_process`` does)."""
+    a thread that lives as long as it should (``RenderPool`` starts its workers from one of its own;
+    ``collection.save_process`` spawns from its poll thread)."""
     try:
         import ctypes
         import signal

@@ -186,9 +186,10 @@ DEMOS_CHILD = textwrap.dedent(
 
 
 def _children(pid: int) -> list[int]:
+    """Child processes of every thread of ``pid`` (a render pool starts its workers from a thread of its own)."""
     from pathlib import Path
 
-    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    return [int(c) for task in Path(f"/proc/{pid}/task").iterdir() for c in (task / "children").read_text().split()]
 
 
 def _alive(pid: int) -> bool:

@@ -221,3 +221,22 @@ def test_closing_the_pool_kills_a_worker_that_does_not_stop():
     t0 = time.monotonic()
     pool.close(timeout=1.0)
     assert time.monotonic() - t0 < 10 and workers and not running(workers)
+
+
+def test_render_workers_outlive_the_thread_that_first_used_the_pool():
+    """A worker is killed when the thread that started it ends (PR_SET_PDEATHSIG follows the thread):
+    a pool first used from a dataset's save thread, which ends when the dataset is closed, must not
+    lose its workers with it."""
+    import threading
+    import time
+
+    from collection.render_pool import RenderPool, running
+
+    with RenderPool(1) as pool:
+        first = threading.Thread(target=pool.warm_up)  # a save thread that then ends
+        first.start()
+        first.join(60)
+        workers = list(pool._executor._processes.values())
+        time.sleep(0.5)  # the kill would come as that thread exited
+        assert workers and running(workers) == workers
+        assert pool._pool().submit(os.getpid).result(timeout=60) == workers[0].pid

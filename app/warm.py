@@ -14,12 +14,13 @@ partially initialized module 'torchvision.transforms'").
 
 from __future__ import annotations
 
-import gc
 import importlib
 import sys
 import threading
 import time
 import traceback
+
+from sim.env_defaults import freeze_imports
 
 # What the Train / Rollouts / Ask tabs need, then lerobot for the Data tab (it reads each dataset's
 # metadata and decodes episodes for review; recording itself imports lerobot only in the save
@@ -49,9 +50,8 @@ def warm_up(progress: bool = False) -> float:
     once and freeze what is left; returns the seconds it took. A failure is printed, not raised: the
     tab that needs the module reports it when opened.
 
-    The freeze (``gc.freeze``): the imports leave ~450k objects that live as long as the process, and
-    every full collection would scan them all again, ~285 ms here holding the GIL (9 of the live loop's
-    ticks). Frozen, a full collection scans only what was made since."""
+    The freeze (``sim.env_defaults.freeze_imports``): a full collection then scans only what was made
+    since, 4-9 ms in the running studio instead of ~285 ms."""
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -63,6 +63,5 @@ def warm_up(progress: bool = False) -> float:
                 import_heavy(name)
             except Exception:  # noqa: BLE001
                 traceback.print_exc()
-    gc.collect()
-    gc.freeze()
+    freeze_imports()
     return time.perf_counter() - t0

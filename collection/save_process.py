@@ -39,6 +39,7 @@ from collection.features import DatasetSchema
 from collection.pending import PendingEpisode, PendingStore
 from collection.recorder import SavedEpisode, SaveProgress
 from collection.render_pool import PooledRenderer, RenderPool, Scene, die_with_parent, shut_down
+from sim.env_defaults import freeze_imports
 
 POLL_S = 0.2  # how stale a progress bar may be; each poll costs the studio a few dozen µs
 
@@ -443,10 +444,11 @@ def _init(priority: int, render_nice: int, render_workers: int | None) -> None:
     # The studio logs each save's line when the report reaches it: once, where its log is read.
     logging.getLogger("collection.recorder").setLevel(logging.WARNING)
     _saver = _Saver(render_workers, render_nice)
-    # Spawn the render workers from this thread, which lives as long as the process (their
-    # PR_SET_PDEATHSIG follows the spawning thread), and import lerobot before the first open.
+    # Start the render workers now, and import lerobot before the first open.
     _saver.pool.warm_up(None, wait=False)
     import lerobot.datasets.lerobot_dataset  # noqa: F401
+
+    freeze_imports()
 
 
 def _message(e: BaseException) -> str:

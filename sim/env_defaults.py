@@ -12,6 +12,7 @@ import mujoco.
 
 from __future__ import annotations
 
+import gc
 import os
 import warnings
 from collections.abc import Mapping
@@ -49,3 +50,13 @@ def child_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:
     for a child process, so it has them from its first import on (``python -m policy.train`` imports
     ``policy`` before its own entry point runs)."""
     return {**DEFAULTS, **(os.environ if base is None else base)}
+
+
+def freeze_imports() -> None:
+    """Collect once, then leave every object alive now out of the garbage collector's full scans
+    (``gc.freeze``). An entry point calls it after its heavy imports: torch, transformers and lerobot
+    leave ~450k objects that live as long as the process, and every full collection scanned them all
+    again, ~285 ms here holding the GIL (the studio's live loop missed 9 ticks behind one; a
+    recording process spent ~5% of its CPU on them)."""
+    gc.collect()
+    gc.freeze()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import time
@@ -38,6 +39,7 @@ def test_episodes_recorded_here_are_saved_by_the_process(tmp_path, monkeypatch):
     try:
         rec = proc.open(root, make_schema(), vcodec="h264")
         assert proc.pid != os.getpid() and rec.num_episodes == 0 and rec.resumed == []
+        assert proc._call(gc.get_freeze_count) > 100_000  # lerobot's imports are out of its full collections
         first = _record(rec, 4)
         second = _record(rec, 3, episode=1)  # queued behind the first, recorded while it saves
         saved = [first.result(timeout=120), second.result(timeout=120)]

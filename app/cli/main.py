@@ -63,6 +63,11 @@ def cmd_demos(args: argparse.Namespace) -> int:
         raise AppError("demos needs --task TASK or --suite SUITE")
     if len(tasks) > 1 and args.dataset:
         raise AppError("--dataset names one dataset: with several tasks each gets its own <robot>_<task>")
+    import lerobot.datasets.lerobot_dataset  # noqa: F401  (what recording imports, before the freeze)
+
+    from sim.env_defaults import freeze_imports
+
+    freeze_imports()
     summaries = [_demos_of(task, args) for task in tasks]
     print(json.dumps(summaries[0] if len(summaries) == 1 else summaries, indent=2))
     return 0

@@ -34,6 +34,13 @@ Measured with ``--interleave`` on this 2-core machine (color_block_sorting, 224Â
 (fewer episodes pay more for the start-up). The bare render itself drew 72.7 frames/s set up as a
 render worker against 56.0 as another process, in one run.
 
+Since renders leave out what each camera cannot see (``sim.frustum_cull``, 0.84x the time of a frame
+of color_block_sorting's three cameras), the bare render they are compared with is faster too, and
+demos' own work (the expert's rollout, encoding, parquet) counts for more of a frame, 20 episodes:
+
+    with culling                                        0.749, 0.746 (50.4, 48.3 frames/s)
+      + the garbage collector's full scans skip the imports' objects   0.756 (53.7 frames/s)
+
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 python benchmarks/record_speed.py [--size 224] [--frames 90]
 [--episodes 3] [--task color_block_sorting] [--codecs h264,libsvtav1] [--workers N] [--skip-demos]
 [--levers] [--rounds 2] [--first 0] [--interleave] [--demos-tree PATH]``

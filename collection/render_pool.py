@@ -88,7 +88,7 @@ class RenderPool:
                 # them all now from a thread that lasts as long as this process, not from whichever
                 # thread first saves (a dataset's save thread ends when the dataset is closed).
                 try:
-                    _spawner().submit(lambda: [executor.submit(_warm, None) for _ in range(self.workers)]).result()
+                    _SPAWNER.submit(lambda: [executor.submit(_warm, None) for _ in range(self.workers)]).result()
                 except BaseException:
                     shut_down(executor)
                     raise
@@ -255,16 +255,9 @@ class PooledRenderer:
 _envs: dict[tuple, object] = {}  # (robot, task, fps, image_size) -> the worker's env of that scene
 
 
-_spawn_lock = threading.Lock()
-_spawn_thread: list[concurrent.futures.ThreadPoolExecutor] = []
-
-
-def _spawner() -> concurrent.futures.ThreadPoolExecutor:
-    """One idle thread, kept until this process exits, that every pool starts its workers from."""
-    with _spawn_lock:
-        if not _spawn_thread:
-            _spawn_thread.append(concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="wall-render-spawn"))
-        return _spawn_thread[0]
+# The one thread every pool starts its workers from, kept until this process exits (an executor
+# starts its thread on the first submit, so importing this module starts nothing).
+_SPAWNER = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="wall-render-spawn")
 
 
 def _init_worker(nice: int) -> None:

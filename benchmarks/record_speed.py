@@ -10,14 +10,14 @@
    ``--workers`` processes (the studio's background save; ``--nice`` as the studio runs it).
 3. ``demos``: ``record_demos`` end to end with ``--workers`` render processes.
 4. ``--levers``: ``demos`` again in fresh processes, adding one speed-up at a time (lerobot's own
-   settings; + image statistics on a pixel grid; + the next episode's renders
-   started while the previous one seals; + sealing reloads only the newest episode-metadata file;
-   + lerobot's per-save image embedding skipped for tables with no image column; + image statistics
-   on every 4th frame; + that metadata file read with pyarrow instead of ``datasets``; + x264's
-   ``ultrafast`` preset; + the MCAP file's cameras taken from the video's frames instead of a JPEG
-   each; + llvmpipe drawing on the render worker's own thread), ``--rounds`` times in turn (from
-   lever ``--first`` on), each run right after a bare render of its own (the machine's speed drifts),
-   so each lever's gain is measured in one run.
+   settings; + image statistics on a pixel grid; + the next episode's renders started while the
+   previous one seals; + sealing reloads only the newest episode-metadata file; + lerobot's
+   per-save image embedding skipped for tables with no image column; + image statistics counted as
+   pixel values instead of binned into lerobot's histograms; + that metadata file read with pyarrow
+   instead of ``datasets``; + x264's ``ultrafast`` preset; + the MCAP file's cameras taken from the
+   video's frames instead of a JPEG each; + llvmpipe drawing on the render worker's own thread),
+   ``--rounds`` times in turn (from lever ``--first`` on), each run right after a bare render of its
+   own (the machine's speed drifts), so each lever's gain is measured in one run.
 5. ``--interleave``: ``wall-studio demos`` end to end against a bare render of as many processes,
    the two taking turns on the machine a second at a time (SIGSTOP / SIGCONT), ``--rounds`` times:
    this machine's speed swings by 2x within seconds, so a bare render timed minutes before or after
@@ -40,6 +40,12 @@ demos' own work (the expert's rollout, encoding, parquet) counts for more of a f
 
     with culling                                        0.749, 0.746 (50.4, 48.3 frames/s)
       + the garbage collector's full scans skip the imports' objects   0.756 (53.7 frames/s)
+
+and on another day (the machine faster), an A/B of image statistics counted as pixel values
+(``collection.pixel_stats``) against lerobot's histograms on every 4th frame:
+
+    histograms, every 4th frame (--demos-tree)          0.736 (58.5 frames/s)
+    pixel-value counts, every frame                     0.781, 0.790, 0.789 (61.9, 70.8, 67.0 frames/s)
 
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 python benchmarks/record_speed.py [--size 224] [--frames 90]
 [--episodes 3] [--task color_block_sorting] [--codecs h264,libsvtav1] [--workers N] [--skip-demos]
@@ -224,7 +230,7 @@ LEVERS = (
     "+ early next-episode renders",
     "+ seal reloads one metadata file",
     "+ no image embedding of video-only tables",
-    "+ stats on every 4th frame",
+    "+ stats as pixel-value counts",
     "+ seal reads that file with pyarrow",
     "+ x264 ultrafast",
     "+ MCAP from the video's frames",
@@ -260,6 +266,8 @@ def _demos_with_levers(n: int, a) -> float:
         "    enc.tune_lerobot_saving()\n"
         f"    ld.embed_images = ld.embed_images if {n >= 4} else lu.embed_images\n"
         f"    cs.RunningQuantileStats = cs.RunningQuantileStats if {n >= 5} else stats_class\n"
+        # lerobot's class squares uint8 pixels into overflow: before lever 5 the grid is float32, as it was
+        f"    cs.auto_downsample_height_width = enc.stats_pixels if {n >= 5} else lambda im, *a: enc.stats_pixels(im).astype('float32')\n"
         f"    vu._get_codec_options = vu._get_codec_options if {n >= 7} else codec_options\n"
         f"r.tune_lerobot_saving = tune if {n >= 1} else (lambda: None)\n"
         f"r.Recorder._start_next_drawing = r.Recorder._start_next_drawing if {n >= 2} else (lambda self, s: None)\n"

@@ -11,11 +11,11 @@ x264's speed preset. Every encoder thread updates quantile histograms with all o
 and ``np.histogram`` sorts them: ~10 ms a frame per 224² camera on one CPU core, more than encoding
 itself (``benchmarks/record_speed.py --levers``: demos end to end went from ~0.5 to ~0.7 of the
 bare render). The statistics now see every ``stride``-th pixel in each direction (at most
-``STATS_SIDE`` a side; lerobot itself subsamples images of 300 px and more), as float32, of every
-fourth frame (:mod:`collection.frame_stats`: lerobot's offline statistics sample frames too). The
-cast also fixes lerobot's own bug (huggingface/lerobot#3682, fixed upstream after 0.4.4): squaring
-uint8 pixels overflowed, so every image ``std`` in ``stats.json`` came out near 0 and a LeRobot
-policy normalising its cameras by it divided by ~0.
+``STATS_SIDE`` a side; lerobot itself subsamples images of 300 px and more) of every frame, as
+counts of pixel values (:mod:`collection.pixel_stats`), which also keeps them clear of lerobot's own
+bug (huggingface/lerobot#3682, fixed upstream after 0.4.4): squaring uint8 pixels overflowed, so
+every image ``std`` in ``stats.json`` came out near 0 and a LeRobot policy normalising its cameras
+by it divided by ~0.
 
 libx264 runs at :data:`X264_PRESET` (lerobot 0.4.4 sets a preset for SVT-AV1 only, so x264 ran
 at ``medium``). On 240 rendered 224² frames, lerobot's GOP 2 and CRF 30, one thread:
@@ -74,7 +74,7 @@ def quiet_encoders() -> None:
 
 
 def stats_pixels(img: np.ndarray, target_size: int = 150, max_size_threshold: int = 300) -> np.ndarray:
-    """The pixels of a (C, H, W) image that its running statistics see, as float32.
+    """The pixels of a (C, H, W) image that its running statistics see, in the image's own dtype.
 
     Replaces lerobot's ``auto_downsample_height_width`` (same signature; its size arguments are
     lerobot's and ignored here): a regular grid, so means, spreads and quantiles stay those of the
@@ -82,12 +82,12 @@ def stats_pixels(img: np.ndarray, target_size: int = 150, max_size_threshold: in
     """
     _, h, w = img.shape
     stride = max(1, -(-max(h, w) // STATS_SIDE))
-    return np.asarray(img[:, ::stride, ::stride], dtype=np.float32)
+    return np.ascontiguousarray(img[:, ::stride, ::stride])
 
 
 def tune_lerobot_saving() -> None:
-    """Point lerobot's image statistics at :func:`stats_pixels` on every few frames
-    (:class:`collection.frame_stats.FrameSampledStats`), its per-save image embedding at
+    """Point lerobot's image statistics at :func:`stats_pixels`, counted as pixel values
+    (:class:`collection.pixel_stats.PixelCountStats`), its per-save image embedding at
     :func:`embed_images_if_any` and its x264 encoders at :data:`X264_PRESET`; idempotent.
 
     All four are module attributes lerobot looks up each time they are used, so this must run before a
@@ -95,10 +95,10 @@ def tune_lerobot_saving() -> None:
     """
     from lerobot.datasets import compute_stats, lerobot_dataset, video_utils
 
-    from collection.frame_stats import FrameSampledStats
+    from collection.pixel_stats import PixelCountStats
 
     compute_stats.auto_downsample_height_width = stats_pixels
-    compute_stats.RunningQuantileStats = FrameSampledStats
+    compute_stats.RunningQuantileStats = PixelCountStats
     lerobot_dataset.embed_images = embed_images_if_any
     if not getattr(video_utils._get_codec_options, "wall_studio", False):
         video_utils._get_codec_options = _with_x264_preset(video_utils._get_codec_options)

@@ -98,7 +98,7 @@ class _View:
         half = cam.frustum_width or 0.5 * aspect * (cam.frustum_top - cam.frustum_bottom)
         return cls(
             np.asarray(cam.pos, np.float64),
-            np.stack([r, u, f]),
+            np.array([r, u, f]),  # np.stack costs ~4x as much, on every camera's every frame
             cam.frustum_near,
             cam.frustum_far,
             cam.frustum_center - half,

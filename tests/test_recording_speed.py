@@ -42,31 +42,46 @@ def test_image_stats_are_those_of_the_frames(tmp_path):
         np.testing.assert_allclose(got["q50"], np.median(pixels, 0), atol=0.02)
 
 
-def test_video_statistics_keep_every_fourth_frame_and_one_shot_statistics_everything(tmp_path):
-    """A recorder points lerobot's running statistics at FrameSampledStats: an encoder thread's
-    per-frame updates keep frames 0, 4, 8, ...; a single update (lerobot's state/action columns)
-    gives exactly what lerobot's own class gives."""
+def test_image_statistics_count_pixel_values_and_equal_one_update_with_every_pixel(tmp_path):
+    """A recorder points lerobot's running statistics at PixelCountStats. Frames given one by one as
+    uint8 give exactly what lerobot's class gives for all their pixels in one float update (its own
+    running updates drift: it rebins as the range grows); a float column (lerobot's state/action
+    columns) gives exactly what lerobot's class gives; one object never mixes the two."""
     from lerobot.datasets import compute_stats
 
-    from collection.frame_stats import STATS_EVERY, FrameSampledStats, RunningQuantileStats
+    from collection.pixel_stats import PixelCountStats, RunningQuantileStats
 
     with Recorder(tmp_path / "ds", make_schema()):
-        assert compute_stats.RunningQuantileStats is FrameSampledStats
+        assert compute_stats.RunningQuantileStats is PixelCountStats
     assert RunningQuantileStats.__module__ == "lerobot.datasets.compute_stats"  # lerobot's own class
-    column = np.random.default_rng(0).normal(size=(500, 4))
-    ours, theirs = FrameSampledStats(), RunningQuantileStats()
-    ours.update(column)
+    rng = np.random.default_rng(0)
+    # the range grows frame by frame, as a scene's does when something bright comes into view
+    frames = [np.clip(rng.normal(60 + 20 * k, 25, (500, 3)), 0, 255).astype(np.uint8) for k in range(9)]
+    counted, one_update, running = PixelCountStats(), RunningQuantileStats(), RunningQuantileStats()
+    for f in frames:
+        counted.update(f)
+        running.update(f.astype(np.float32))
+    one_update.update(np.concatenate(frames).astype(np.float64))
+    ours, exact, drifting = counted.get_statistics(), one_update.get_statistics(), running.get_statistics()
+    assert ours["count"][0] == 9 * 500
+    for key, value in exact.items():
+        np.testing.assert_allclose(ours[key], value, rtol=1e-12, atol=1e-9, err_msg=key)
+    assert max(np.abs(drifting[q] - exact[q]).max() for q in ("q01", "q10")) > 0.01  # what counting avoids
+
+    column = rng.normal(size=(500, 4))
+    ours_f, theirs = PixelCountStats(), RunningQuantileStats()
+    ours_f.update(column)
     theirs.update(column)
     for key, value in theirs.get_statistics().items():
-        np.testing.assert_array_equal(ours.get_statistics()[key], value)
-    frames = [np.full((10, 3), float(k)) for k in range(9)]
-    sampled = FrameSampledStats()
-    for f in frames:
-        sampled.update(f)
-    stats = sampled.get_statistics()
-    assert STATS_EVERY == 4 and stats["count"][0] == 3 * 10
-    np.testing.assert_allclose(stats["mean"], [4.0] * 3)  # frames 0, 4, 8
-    np.testing.assert_allclose(stats["max"], [8.0] * 3)
+        np.testing.assert_array_equal(ours_f.get_statistics()[key], value)
+    with pytest.raises(ValueError, match="one statistics object counts one kind"):
+        ours_f.update(frames[0])
+    with pytest.raises(ValueError, match="one statistics object counts one kind"):
+        counted.update(column)
+    with pytest.raises(ValueError, match="less than 2"):
+        PixelCountStats().get_statistics()
+    with pytest.raises(ValueError, match="does not match"):
+        counted.update(frames[0][:, :2])
 
 
 class _Stream:

@@ -533,6 +533,8 @@ def test_server_imports_heavy_modules_before_its_loop_runs(monkeypatch, tmp_path
     monkeypatch.setattr(warm, "_import", fake_import)
     monkeypatch.setattr(warm, "WARM_MODULES", ("json", "not_imported_yet_a", "not_imported_yet_b"))
     assert "json" in sys.modules
+    gc.unfreeze()  # an earlier test's freeze must not stand in for this start's
+    assert gc.get_freeze_count() == 0
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]

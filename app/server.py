@@ -152,10 +152,26 @@ def serve(
         import webbrowser
 
         webbrowser.open(app.url)
+    run_until_interrupted(app)
+
+
+def run_until_interrupted(app: StudioServer) -> None:
+    """Serve until Ctrl-C, then close: queued saves finish first (they run in a session of their own,
+    which a terminal's Ctrl-C does not reach); a second Ctrl-C leaves them pending for the next start."""
     try:
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
         pass
     finally:
+        try:
+            left = app.studio.recording_status().saving
+        except Exception:  # noqa: BLE001 - closing must not depend on the count
+            left = 0
+        if left:
+            print(
+                f"Wall Studio: finishing {left} queued save(s) before exiting; press Ctrl-C again to leave "
+                "them pending (they save when the studio next starts)",
+                flush=True,
+            )
         app.close()

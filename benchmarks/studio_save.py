@@ -16,9 +16,13 @@ teleoperating, with the page open, until the save is done. It prints:
 ``--view shown`` (the default) lets headless Chromium draw the page's 3D view with its software
 WebGL on this machine's cores, as a browser without a GPU would. ``--view hidden`` hides the 3D view
 (``display: none``) once the page is live; the page still draws it (a Chrome trace shows each frame's
-``ReadPixels`` waiting ~0.3 s for SwiftShader), so Chromium takes ~0.9 core either way: it draws as
-often as it can, whatever the scene rate (30 or 15 Hz) or shadows. The page cannot be opened without
-WebGL at all (``--disable-3d-apis``): viser's GUI does not appear then.
+``ReadPixels`` waiting ~0.3 s for SwiftShader), so Chromium takes what it is given either way: it
+draws as often as it can (~1.2 frames/s here, ~0.8 s a frame), whatever the scene rate (30 or 15 Hz)
+or shadows. The page cannot be opened without WebGL at all (``--disable-3d-apis``): viser's GUI does
+not appear then. Playwright starts Chromium in sessions of its own, and Linux's autogroup scheduler
+shares the CPU between sessions before nice values count; so the save runs in a session of its own
+too (``collection.save_process.own_session``): it then takes ~0.81-0.84 core to Chromium's ~0.73-0.76,
+where in the studio's session it took ~0.66-0.68 to Chromium's ~0.9.
 
 Run: ``MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/studio_save.py [--record 60] [--size 224]
 [--view shown|hidden]``

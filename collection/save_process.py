@@ -11,7 +11,9 @@ and in a child). So the work is split:
   (``collection.pending``), exactly as ``Recorder`` does: that write is the hand-over;
 - the save process holds one ``collection.Recorder`` per open dataset (its lock, journal, lerobot
   writer and MCAP files) and the ``RenderPool`` that draws the frames' images (its workers are
-  its own children). It runs at the ``nice`` it is given, so the live loop wins the CPU.
+  its own children). It runs at the ``nice`` it is given, so the live loop wins the CPU, and in a
+  session of its own (:func:`own_session`), so it competes with a browser on the same machine as an
+  equal.
 
 The process is a one-worker ``ProcessPoolExecutor`` (spawned; it dies with the studio through
 ``PR_SET_PDEATHSIG``) whose calls all return at once. A thread here, the one that spawned it, asks
@@ -435,9 +437,25 @@ def _lowered(nice: int) -> int:
         return nice
 
 
+def own_session() -> None:
+    """Move this process, and the render workers it will start, into a session of their own.
+
+    Linux's autogroup scheduler (on by default where no cgroup CPU controller takes over) shares the
+    CPU between sessions first, and by nice value only within each. In the studio's session the
+    save's workers, at nice 15, got only what the studio left of that session's share, while a
+    browser drawing the page in software WebGL, in sessions of its own, took the rest: ~0.9 of 2 cores
+    here. In a session of its own the save shares with the browser as an equal (render workers 0.66-0.68
+    -> 0.81-0.84 core, the browser 0.89-0.91 -> 0.73-0.76, ``benchmarks/studio_save.py``), and the live
+    loop, whose session uses less than its share, still wins its wake-ups. A terminal's Ctrl-C no
+    longer reaches the save: the studio closes it, and ``PR_SET_PDEATHSIG`` ends it with the studio."""
+    with contextlib.suppress(AttributeError, OSError):  # not Linux/Unix, or already a group leader
+        os.setsid()
+
+
 def _init(priority: int, render_nice: int, render_workers: int | None) -> None:
     global _saver
     die_with_parent()
+    own_session()
     with contextlib.suppress(AttributeError, OSError):  # the parent has set it already, if it could
         if os.getpriority(os.PRIO_PROCESS, 0) < priority:
             os.setpriority(os.PRIO_PROCESS, 0, priority)

@@ -217,9 +217,10 @@ def _children(pid: int) -> list[int]:
 
 
 def test_saves_run_in_a_low_priority_process_of_their_own(recorded, monkeypatch):
-    """lerobot's writer, its encoders and the render workers run in the save process, at SAVE_NICE;
-    the studio's process never opens a lerobot recorder: that Python held this process's GIL and the
-    control loop overran behind it (collection.save_process)."""
+    """lerobot's writer, its encoders and the render workers run in the save process, at SAVE_NICE and
+    in a session of their own (the scheduler shares the CPU between sessions first); the studio's
+    process never opens a lerobot recorder: that Python held this process's GIL and the control loop
+    overran behind it (collection.save_process)."""
     import os
 
     from app.live import SAVE_NICE
@@ -239,6 +240,8 @@ def test_saves_run_in_a_low_priority_process_of_their_own(recorded, monkeypatch)
     workers = _children(saver.pid)
     assert saver.pid != os.getpid() and os.getpriority(os.PRIO_PROCESS, saver.pid) == low
     assert workers and all(os.getpriority(os.PRIO_PROCESS, w) == low for w in workers)
+    assert os.getsid(saver.pid) == saver.pid != os.getsid(0)
+    assert all(os.getsid(w) == saver.pid for w in workers)
 
 
 def test_a_stop_that_cannot_store_the_episode_keeps_it_recording(recorded, monkeypatch):
@@ -510,6 +513,72 @@ def test_kill_with_stopped_episodes_queued_saves_them_next_time(tmp_path):
     assert (first.source, first.num_frames, second.num_frames) == ("teleop", 4, 6)
     assert second.seed == first.seed + 1  # each episode kept its own layout seed
     assert not any((root / ".wall_pending").iterdir())
+
+
+_INTERRUPTED_WHILE_SAVING = """
+import os, signal, sys, threading, time
+from pathlib import Path
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (a test runner may ignore it)
+from app.server import run_until_interrupted, start
+from app.studio import StudioConfig
+app = start(port=int(sys.argv[2]), data_dir=Path(sys.argv[1]),
+            config=StudioConfig(image_size=(32, 48), vcodec="h264"))
+s = app.studio
+def record():
+    s.connect(1); s.take_control(1)
+    s.start_recording(1)
+    time.sleep(0.5)
+    os.kill(s.recording.saver.pid, signal.SIGSTOP)  # held until the test has pressed Ctrl-C
+    s.stop_recording(1, next_seed=False)
+    print("queued", s.recording.saver.pid, flush=True)
+threading.Thread(target=record, daemon=True).start()
+run_until_interrupted(app)
+print("closed", flush=True)
+"""
+
+
+def test_ctrl_c_finishes_the_queued_saves_before_the_studio_exits(tmp_path):
+    """A terminal's Ctrl-C signals its whole foreground process group; the save process is in a session
+    of its own, so it finishes the queued episode while the studio waits, says so, and exits cleanly."""
+    import os
+    import signal
+    import socket
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    repo = Path(__file__).resolve().parents[1]
+    cmd = [sys.executable, "-c", _INTERRUPTED_WHILE_SAVING, str(tmp_path), str(port)]
+    proc = subprocess.Popen(
+        cmd, cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        lines = []
+        while not (lines and lines[-1].startswith("queued")):
+            line = proc.stdout.readline()
+            assert line, proc.stderr.read()[-2000:]
+            lines.append(line)
+        saver = int(lines[-1].split()[1])
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C, as a terminal sends it
+        time.sleep(1.0)
+        os.kill(saver, signal.SIGCONT)
+        out, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, err[-2000:]
+    assert "finishing 1 queued save(s)" in out and out.rstrip().endswith("closed"), out
+    s = Studio(StudioConfig(data_dir=tmp_path, **SMALL))
+    try:
+        (summary,) = s.datasets()
+        assert not summary.broken and summary.total_episodes == 1
+        assert s.recording.pending_saves() == []
+    finally:
+        s.close()
 
 
 def test_server_imports_heavy_modules_before_its_loop_runs(monkeypatch, tmp_path):

@@ -6,10 +6,12 @@ the interpreter back quickly from a busy background thread.
 
 Only work that holds no GIL of ours goes far behind: the save process (``collection.save_process``:
 lerobot's writer, its encoder threads, the MCAP files) and the render processes it starts run at
-``SAVE_NICE``. Across processes a low priority costs the loop nothing; it did within this one. When
-the save ran on a thread here, lowering that thread (and lerobot's encoder threads, which inherit
-its nice value) got it preempted while it held this process's GIL, and the control thread then
-waited behind it (priority inversion): 6, 5 and 9 overruns per save against 4, 3 and 3 at nice 0,
+``SAVE_NICE``, in a session of their own (the scheduler shares the CPU between sessions first, so a
+browser in its own session would otherwise take what the studio's session leaves over; see
+``collection.save_process.own_session``). Across processes a low priority costs the loop nothing; it
+did within this one. When the save ran on a thread here, lowering that thread (and lerobot's encoder
+threads, which inherit its nice value) got it preempted while it held this process's GIL, and the
+control thread then waited behind it (priority inversion): 6, 5 and 9 overruns per save against 4, 3 and 3 at nice 0,
 in alternating runs of ``benchmarks/studio_save.py --record 30``.
 """
 

@@ -545,7 +545,6 @@ def test_ctrl_c_finishes_the_queued_saves_before_the_studio_exits(tmp_path):
     import socket
     import subprocess
     import sys
-    import time
     from pathlib import Path
 
     with socket.socket() as sock:
@@ -556,22 +555,27 @@ def test_ctrl_c_finishes_the_queued_saves_before_the_studio_exits(tmp_path):
     proc = subprocess.Popen(
         cmd, cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
     )
-    try:
+
+    def read_until(start: str) -> list[str]:
         lines = []
-        while not (lines and lines[-1].startswith("queued")):
+        while not (lines and lines[-1].startswith(start)):
             line = proc.stdout.readline()
-            assert line, proc.stderr.read()[-2000:]
+            assert line, "".join(lines) + proc.stderr.read()[-2000:]
             lines.append(line)
-        saver = int(lines[-1].split()[1])
+        return lines
+
+    try:
+        saver = int(read_until("queued")[-1].split()[1])
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C, as a terminal sends it
-        time.sleep(1.0)
+        # The studio says it waits while the save is still held, and only then is the save let go.
+        assert "finishing 1 queued save(s)" in read_until("Wall Studio: finishing")[-1]
         os.kill(saver, signal.SIGCONT)
         out, err = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 0, err[-2000:]
-    assert "finishing 1 queued save(s)" in out and out.rstrip().endswith("closed"), out
+    assert out.rstrip().endswith("closed"), out
     s = Studio(StudioConfig(data_dir=tmp_path, **SMALL))
     try:
         (summary,) = s.datasets()

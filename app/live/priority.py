@@ -11,8 +11,8 @@ browser in its own session would otherwise take what the studio's session leaves
 ``collection.save_process.own_session``). Across processes a low priority costs the loop nothing; it
 did within this one. When the save ran on a thread here, lowering that thread (and lerobot's encoder
 threads, which inherit its nice value) got it preempted while it held this process's GIL, and the
-control thread then waited behind it (priority inversion): 6, 5 and 9 overruns per save against 4, 3 and 3 at nice 0,
-in alternating runs of ``benchmarks/studio_save.py --record 30``.
+control thread then waited behind it (priority inversion): 6, 5 and 9 overruns per save against 4,
+3 and 3 at nice 0, in alternating runs of ``benchmarks/studio_save.py --record 30``.
 """
 
 from __future__ import annotations
